@@ -1,0 +1,30 @@
+# The two commands of the README. Both create/update .venv and install what they need.
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.d3human-installed
+export PATH := $(CURDIR)/$(VENV)/bin:$(PATH)
+
+.PHONY: demo test venv
+
+$(STAMP): pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev]'
+	@touch $(STAMP)
+
+venv: $(STAMP)
+
+# Plain pytest, then the Blender suite: inside a real Blender when one is on PATH,
+# else through the bpy module.
+test: $(STAMP)
+	$(PY) -m pytest
+	@if command -v blender >/dev/null 2>&1; then \
+	  BLENDER_USER_RESOURCES=$$(mktemp -d) blender -b --factory-startup \
+	    --python-exit-code 1 --python tests/blender/run.py -- -q; \
+	else \
+	  $(PY) tests/blender/run.py -q; \
+	fi
+
+demo: $(STAMP)
+	$(VENV)/bin/d3human demo --out demo

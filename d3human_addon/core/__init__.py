@@ -1,0 +1,1 @@
+"""Pure-Python/torch core of d3human. Never imports bpy (tested)."""

@@ -1,0 +1,1 @@
+"""Blender-side builders (bpy allowed, torch only inside functions)."""

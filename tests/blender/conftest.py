@@ -1,0 +1,36 @@
+"""Fixtures of the Blender suite: the add-on built as an extension zip and installed."""
+
+import glob
+import os
+import subprocess
+import sys
+import tempfile
+
+import bpy
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+ADDON_DIR = os.path.join(ROOT, "d3human_addon")
+
+
+def build_extension_zip(out_dir: str) -> str:
+    """Build the extension zip with Blender's own tooling (ships inside Blender/bpy)."""
+    tool = os.path.join(bpy.utils.system_resource('SCRIPTS'), "addons_core", "bl_pkg",
+                        "cli", "blender_ext.py")
+    python = sys.executable if "python" in os.path.basename(sys.executable) else "python3"
+    subprocess.run([python, tool, "build", "--source-dir", ADDON_DIR, "--output-dir",
+                    out_dir], check=True, capture_output=True, text=True)
+    (zip_path,) = glob.glob(os.path.join(out_dir, "d3human-*.zip"))
+    return zip_path
+
+
+@pytest.fixture(scope="session")
+def addon_module() -> str:
+    """Install and enable the add-on as a user would; return its module name."""
+    zip_path = build_extension_zip(tempfile.mkdtemp(prefix="d3human-dist-"))
+    result = bpy.ops.extensions.package_install_files(
+        filepath=zip_path, repo="user_default", enable_on_install=True)
+    assert result == {'FINISHED'}, result
+    module = "bl_ext.user_default.d3human"
+    assert module in bpy.context.preferences.addons, "extension was not enabled"
+    return module

@@ -1,0 +1,33 @@
+"""The `d3human` console script and its command contract."""
+
+import shutil
+import subprocess
+
+import pytest
+
+from d3human_addon import cli
+
+
+def test_console_script_is_installed():
+    exe = shutil.which("d3human")
+    assert exe, "pip install -e . should install the d3human console script"
+    result = subprocess.run([exe, "--help"], capture_output=True, text=True)
+    assert result.returncode == 0
+    for name in cli.COMMANDS:
+        assert name in result.stdout
+
+
+def test_every_command_parses_help_or_says_not_implemented(capsys):
+    for name, module_name in cli.COMMANDS.items():
+        if cli._load(module_name) is None:
+            assert cli.main([name]) == 2
+            assert "not implemented yet" in capsys.readouterr().err
+        else:
+            with pytest.raises(SystemExit) as exit_info:
+                cli.main([name, "--help"])
+            assert exit_info.value.code == 0
+
+
+def test_no_command_prints_help(capsys):
+    assert cli.main([]) == 2
+    assert "usage" in capsys.readouterr().out
