@@ -1,7 +1,9 @@
 """The `d3human` console script and its command contract."""
 
+import os
 import shutil
 import subprocess
+import sys
 
 import pytest
 
@@ -9,7 +11,8 @@ from d3human_addon import cli
 
 
 def test_console_script_is_installed():
-    exe = shutil.which("d3human")
+    search = os.pathsep.join([os.path.dirname(sys.executable), os.environ.get("PATH", "")])
+    exe = shutil.which("d3human", path=search)
     assert exe, "pip install -e . should install the d3human console script"
     result = subprocess.run([exe, "--help"], capture_output=True, text=True)
     assert result.returncode == 0
