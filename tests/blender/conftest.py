@@ -34,3 +34,16 @@ def addon_module() -> str:
     module = "bl_ext.user_default.d3human"
     assert module in bpy.context.preferences.addons, "extension was not enabled"
     return module
+
+
+@pytest.fixture
+def clean_scene():
+    """The current scene emptied of data-blocks (without resetting preferences)."""
+    for collection in (bpy.data.objects, bpy.data.meshes, bpy.data.armatures,
+                       bpy.data.actions, bpy.data.materials, bpy.data.cameras,
+                       bpy.data.images):
+        for block in list(collection):
+            collection.remove(block)
+    for child in list(bpy.data.collections):
+        bpy.data.collections.remove(child)
+    yield bpy.context.scene

@@ -15,10 +15,10 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(os.path.dirname(HERE))
 
 
-def _pytest_args() -> list[str]:
+def _pytest_args(inside_blender: bool) -> list[str]:
     if "--" in sys.argv:
         return sys.argv[sys.argv.index("--") + 1:]
-    return [] if "bpy" in sys.modules else sys.argv[1:]
+    return [] if inside_blender else sys.argv[1:]
 
 
 def _import_pytest():
@@ -34,13 +34,15 @@ def _import_pytest():
 
 
 def main() -> int:
-    if "bpy" not in sys.modules:  # the bpy module: must be set before its first import
+    inside_blender = "bpy" in sys.modules  # the Blender binary imported it for us
+    args = _pytest_args(inside_blender)
+    if not inside_blender:  # the bpy module: must be set before its first import
         os.environ.setdefault("BLENDER_USER_RESOURCES",
                               tempfile.mkdtemp(prefix="d3human-blender-"))
         import bpy  # noqa: F401
     sys.path.insert(0, ROOT)
     pytest = _import_pytest()
-    return int(pytest.main([HERE, "-p", "no:cacheprovider", *_pytest_args()]))
+    return int(pytest.main([HERE, "-p", "no:cacheprovider", *args]))
 
 
 if __name__ == "__main__":
