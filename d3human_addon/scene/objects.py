@@ -70,3 +70,18 @@ def read_vertex_groups(obj: bpy.types.Object, bone_names: list[str]) -> np.ndarr
             if element.group in column:
                 out[vertex.index, column[element.group]] = element.weight
     return out
+
+
+def add_mesh_cache(obj: bpy.types.Object, pc2_path: str, first_frame: int = 0):
+    """Per-frame rest-pose positions from a PC2 file, placed before every other modifier
+    so the armature skins the detailed rest shape. Frame k of the cache is Blender frame
+    `first_frame + k`."""
+    modifier = obj.modifiers.new("Detail", 'MESH_CACHE')
+    modifier.cache_format = 'PC2'
+    modifier.filepath = pc2_path
+    modifier.frame_start = first_frame
+    modifier.play_mode = 'SCENE'
+    modifier.deform_mode = 'OVERWRITE'
+    modifier.interpolation = 'NONE'
+    obj.modifiers.move(len(obj.modifiers) - 1, 0)
+    return modifier

@@ -40,6 +40,17 @@ def lbs(points, weights, T):
     return np.einsum("prc,pc->pr", blended[:, :3, :3], points) + blended[:, :3, 3]
 
 
+def evaluated_world_verts(obj) -> np.ndarray:
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    evaluated = obj.evaluated_get(depsgraph)
+    mesh = evaluated.to_mesh()
+    co = np.empty(len(mesh.vertices) * 3, np.float32)
+    mesh.vertices.foreach_get("co", co)
+    world = np.array(evaluated.matrix_world)
+    evaluated.to_mesh_clear()
+    return co.reshape(-1, 3) @ world[:3, :3].T + world[:3, 3]
+
+
 def test_vertex_groups_round_trip(clean_scene):
     rng = np.random.default_rng(0)
     verts = rng.normal(size=(200, 3))
@@ -84,12 +95,31 @@ def test_armature_motion_matches_lbs_at_every_frame(clean_scene):
     armature.bind_to_armature(body, rig)
     for frame in range(frames):
         clean_scene.frame_set(frame)
-        depsgraph = bpy.context.evaluated_depsgraph_get()
-        evaluated = body.evaluated_get(depsgraph)
-        mesh = evaluated.to_mesh()
-        co = np.empty(len(mesh.vertices) * 3, np.float32)
-        mesh.vertices.foreach_get("co", co)
-        world = np.array(evaluated.matrix_world)
-        posed = co.reshape(-1, 3) @ world[:3, :3].T + world[:3, 3]
-        evaluated.to_mesh_clear()
+        posed = evaluated_world_verts(body)
         assert np.abs(posed - lbs(verts, weights, T[frame])).max() < 1e-4, frame
+
+
+def test_mesh_cache_detail_is_skinned_by_the_armature(clean_scene, tmp_path):
+    from d3human_addon.core.io.pc2 import write_pc2
+
+    rng = np.random.default_rng(2)
+    names, parents, joints = skeleton()
+    frames = 3
+    T = rigid_chain(rng, parents, joints, frames)
+    verts = joints[rng.integers(0, 5, 100)] + rng.normal(scale=0.05, size=(100, 3))
+    offsets = rng.normal(scale=0.01, size=(frames, 100, 3))
+    weights = rng.dirichlet(np.ones(5), size=100)
+    collection = objects.ensure_collection("rig")
+    rig = armature.build_armature("skeleton", names, parents, joints, collection)
+    armature.animate_armature(rig, names, parents, T)
+    body = objects.mesh_object("body", verts, np.array([[0, 1, 2]]), collection)
+    objects.set_vertex_groups(body, names, weights, prune_below=0.0)
+    armature.bind_to_armature(body, rig)
+    pc2 = tmp_path / "body.pc2"
+    write_pc2(pc2, verts[None] + offsets)
+    objects.add_mesh_cache(body, str(pc2))
+    assert [m.type for m in body.modifiers] == ['MESH_CACHE', 'ARMATURE']
+    for frame in range(frames):
+        clean_scene.frame_set(frame)
+        expected = lbs(verts + offsets[frame], weights, T[frame])
+        assert np.abs(evaluated_world_verts(body) - expected).max() < 1e-4, frame
