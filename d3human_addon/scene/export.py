@@ -1,0 +1,35 @@
+"""Export through Blender's own exporters: glTF binary, FBX, Alembic."""
+
+from __future__ import annotations
+
+import bpy
+
+
+def _select_only(objects) -> None:
+    for obj in bpy.context.view_layer.objects:
+        obj.select_set(False)
+    for obj in objects:
+        obj.select_set(True)
+    bpy.context.view_layer.objects.active = objects[0]
+
+
+def export_glb(path: str, objects) -> None:
+    """Rigged, animated avatar as .glb (textures packed inside)."""
+    _select_only(objects)
+    bpy.ops.export_scene.gltf(filepath=path, export_format='GLB', use_selection=True,
+                              export_animations=True, export_skins=True,
+                              export_image_format='AUTO', export_apply=False)
+
+
+def export_fbx(path: str, objects) -> None:
+    _select_only(objects)
+    bpy.ops.export_scene.fbx(filepath=path, use_selection=True, bake_anim=True,
+                             add_leaf_bones=False, path_mode='COPY', embed_textures=True,
+                             object_types={'ARMATURE', 'MESH'})
+
+
+def export_alembic(path: str, objects, frame_start: int, frame_end: int) -> None:
+    """Baked per-frame geometry (e.g. a simulated garment) as Alembic."""
+    _select_only(objects)
+    bpy.ops.wm.alembic_export(filepath=path, selected=True, start=frame_start,
+                              end=frame_end, evaluation_mode='RENDER')
