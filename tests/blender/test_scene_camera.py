@@ -33,7 +33,7 @@ def project_with_blender(camera_obj, points_world: np.ndarray) -> np.ndarray:
     height = scene.render.resolution_y * scene.render.resolution_percentage / 100
     out = []
     for point in points_world:
-        ndc = world_to_camera_view(scene, camera_obj, Matrix.Translation(point).to_translation())
+        ndc = world_to_camera_view(scene, camera_obj, Vector(point))
         out.append((ndc.x * width - 0.5, (1.0 - ndc.y) * height - 0.5))
     return np.array(out)
 
