@@ -42,6 +42,9 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 # Small metadata files larger than this are refused rather than parsed (a camera.json with
 # per-frame matrices for 100k frames is ~30 MB).
 MAX_JSON_BYTES = 64 * 1024 * 1024
+# Refuse to decode frames above this (a 16-byte PNG header can ask for gigabytes).
+MAX_PIXELS = 8192 * 8192
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
 def frame_name(index: int) -> str:
@@ -130,27 +133,36 @@ def load_npz(path: Path) -> dict[str, np.ndarray]:
         InputError: missing or corrupt archive, or one holding object (pickled) arrays.
     """
     path = Path(path)
-    arrays: dict[str, np.ndarray] = {}
     try:
-        with np.load(path, allow_pickle=False) as data:
-            for key in data.files:
-                try:
-                    arrays[key] = data[key]
-                except ValueError as exc:
-                    if "allow_pickle" in str(exc) or "object" in str(exc).lower():
-                        raise InputError(f"{path}: array {key!r} holds Python objects; only "
-                                         "plain numeric and string arrays are accepted "
-                                         "(pickled data is refused for safety)") from None
-                    raise InputError(f"{path}: array {key!r} is unreadable ({exc})") from None
-    except InputError:
-        raise
+        with open(path, "rb") as fh:
+            magic = fh.read(4)
     except FileNotFoundError:
         raise InputError(f"{path}: file not found") from None
-    except AttributeError:
-        # np.load returns a bare ndarray for a .npy-format file; it has no .files.
-        raise InputError(f"{path}: not an .npz archive") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    # Check the zip signature first: np.load would try to unpickle anything else.
+    if magic not in (b"PK\x03\x04", b"PK\x05\x06"):
+        what = "a single .npy array" if magic.startswith(b"\x93NUM") else "not a zip archive"
+        raise InputError(f"{path}: not a readable .npz archive ({what})")
+    try:
+        data = np.load(path, allow_pickle=False)
     except (ValueError, OSError, EOFError, zipfile.BadZipFile, KeyError, RuntimeError) as exc:
         raise InputError(f"{path}: not a readable .npz archive ({exc})") from None
+    if not isinstance(data, np.lib.npyio.NpzFile):
+        raise InputError(f"{path}: not a readable .npz archive")
+    arrays: dict[str, np.ndarray] = {}
+    with data:
+        for key in data.files:
+            try:
+                arrays[key] = data[key]
+            except ValueError as exc:
+                if "allow_pickle" in str(exc):
+                    raise InputError(f"{path}: array {key!r} holds Python objects; only "
+                                     "plain numeric and string arrays are accepted "
+                                     "(pickled data is refused for safety)") from None
+                raise InputError(f"{path}: array {key!r} is unreadable ({exc})") from None
+            except (OSError, EOFError, zipfile.BadZipFile, KeyError, RuntimeError) as exc:
+                raise InputError(f"{path}: array {key!r} is unreadable ({exc})") from None
     return arrays
 
 
@@ -170,6 +182,11 @@ def read_image(path: Path, what: str = "image") -> np.ndarray:
         raise InputError(f"{path}: {what} not found") from None
     except (IsADirectoryError, PermissionError, OSError) as exc:
         raise InputError(f"{path}: cannot read {what} ({exc.strerror or exc})") from None
+    if data[:8].tobytes() == _PNG_SIGNATURE and data[12:16].tobytes() == b"IHDR":
+        width, height = (int.from_bytes(data[i:i + 4].tobytes(), "big") for i in (16, 20))
+        if width * height > MAX_PIXELS:
+            raise InputError(f"{path}: {what} claims {width}x{height} pixels, more than the "
+                             f"{MAX_PIXELS >> 20} MP accepted")
     image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
     if image is None:
         raise InputError(f"{path}: {what} does not decode (empty, truncated or not an image)")
