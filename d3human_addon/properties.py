@@ -1,20 +1,40 @@
 """Per-scene settings, stored on the scene so a saved .blend remembers them."""
 
 import bpy
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
+
+PROFILES = [("quick", "Quick", "Low resolution, few steps: minutes on a CPU"),
+            ("standard", "Standard", "512 px, for a GPU"),
+            ("high", "High", "Full detail, for a GPU")]
 
 
 class D3HumanSceneSettings(bpy.types.PropertyGroup):
-    sequence_dir: bpy.props.StringProperty(
+    sequence_dir: StringProperty(
         name="Sequence",
         description="Sequence folder (images, masks, camera, motion) to reconstruct",
         subtype='DIR_PATH', default="")
-    result_dir: bpy.props.StringProperty(
-        name="Result",
-        description="Result folder written by the reconstruction",
+    result_dir: StringProperty(
+        name="Result", description="Result folder written by the reconstruction",
         subtype='DIR_PATH', default="")
-    environment_report: bpy.props.StringProperty(
+    profile: EnumProperty(name="Profile", items=PROFILES, default="quick")
+    stages: StringProperty(name="Stages", default="template",
+                           description="Comma-separated stages to run")
+    environment_report: StringProperty(
         name="Environment", description="Last environment check, one line per item",
         default="")
+    # Validation, refreshed by every import and by Validate.
+    validation_report: StringProperty(default="")
+    sequence_valid: BoolProperty(default=False)
+    # Mirror of the running job's events (see operators/reconstruct.py).
+    job_running: BoolProperty(default=False)
+    job_status: StringProperty(default="")
+    job_error: StringProperty(default="")
+    job_stage: StringProperty(default="")
+    job_step: IntProperty(default=0)
+    job_total: IntProperty(default=0)
+    job_eta_s: FloatProperty(default=0.0)
+    job_losses: StringProperty(default="")
+    job_preview: StringProperty(default="", subtype='FILE_PATH')
 
 
 CLASSES = (D3HumanSceneSettings,)

@@ -1,5 +1,5 @@
 """Thin bpy operators over the core. Each module lists its classes in CLASSES."""
 
-from . import environment
+from . import environment, reconstruct, sequence_input
 
-CLASSES = (*environment.CLASSES,)
+CLASSES = (*environment.CLASSES, *sequence_input.CLASSES, *reconstruct.CLASSES)

@@ -54,9 +54,23 @@ class D3HUMAN_PT_input(_ReconstructPanel, bpy.types.Panel):
 
     def draw(self, context):
         layout = self.layout
-        layout.prop(context.scene.d3human, "sequence_dir")
-        draw_not_built(layout, ["video / image folder import", "mask, normal, camera and "
-                                "motion import", "validation report"])
+        settings = context.scene.d3human
+        layout.prop(settings, "sequence_dir")
+        col = layout.column(align=True)
+        col.operator("d3human.import_video", icon='FILE_MOVIE')
+        for kind, text, icon in (("masks", "SAM2 Masks", 'MOD_MASK'),
+                                 ("labels", "Label Maps", 'IMAGE_DATA'),
+                                 ("normals", "Normals", 'NORMALS_FACE'),
+                                 ("camera-json", "Camera", 'CAMERA_DATA'),
+                                 ("motion", "Motion", 'ARMATURE_DATA')):
+            col.operator("d3human.import_part", text="Import " + text, icon=icon).kind = kind
+        layout.operator("d3human.validate_sequence", icon='CHECKMARK')
+        if settings.validation_report:
+            box = layout.box()
+            box.label(text="Valid" if settings.sequence_valid else "Errors:",
+                      icon='CHECKMARK' if settings.sequence_valid else 'ERROR')
+            for line in settings.validation_report.splitlines()[:20]:
+                box.label(text=line)
 
 
 class D3HUMAN_PT_reconstruct(_ReconstructPanel, bpy.types.Panel):
@@ -65,8 +79,36 @@ class D3HUMAN_PT_reconstruct(_ReconstructPanel, bpy.types.Panel):
     bl_parent_id = "D3HUMAN_PT_main"
 
     def draw(self, context):
-        draw_not_built(self.layout, ["template and detail reconstruction",
-                                     "progress, cancel and resume"])
+        import os
+
+        layout = self.layout
+        settings = context.scene.d3human
+        layout.prop(settings, "result_dir")
+        layout.prop(settings, "profile")
+        layout.prop(settings, "stages")
+        result = bpy.path.abspath(settings.result_dir)
+        resumable = bool(result) and os.path.isdir(result) and any(
+            name.startswith("checkpoint_") for name in os.listdir(result))
+        row = layout.row(align=True)
+        row.operator("d3human.reconstruct", text="Resume" if resumable else "Reconstruct",
+                     icon='PLAY')
+        row.operator("d3human.cancel_reconstruction", icon='CANCEL')
+        if settings.job_running and settings.job_total:
+            eta = f", {settings.job_eta_s:.0f} s left" if settings.job_eta_s else ""
+            layout.progress(factor=settings.job_step / settings.job_total, type='BAR',
+                            text=f"{settings.job_stage} {settings.job_step}/"
+                                 f"{settings.job_total}{eta}")
+        if settings.job_losses:
+            layout.label(text=settings.job_losses)
+        if settings.job_status:
+            layout.label(text=settings.job_status,
+                         icon='ERROR' if settings.job_error else 'INFO')
+        if settings.job_error:
+            layout.label(text=settings.job_error)
+        image = bpy.data.images.get(os.path.basename(settings.job_preview)) \
+            if settings.job_preview else None
+        if image is not None and image.preview is not None:
+            layout.template_icon(icon_value=image.preview.icon_id, scale=8.0)
 
 
 class D3HUMAN_PT_result(_ReconstructPanel, bpy.types.Panel):
