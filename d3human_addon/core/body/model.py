@@ -5,13 +5,19 @@ per-frame tensor in the backend's own parameterization; `forward` turns (shape, 
 translation) into posed vertices and one rigid 4x4 transform per bone that maps a
 canonical (rest) point to its posed position, so that `skin` can move any mesh that
 carries skinning weights over the same bones.
+
+Contract shared by every backend: `forward(shape, rest_pose(shape=shape))` returns the
+vertices of `canonical(shape)` and identity bone transforms, so canonical space is the
+space `skin` starts from.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 
@@ -21,7 +27,8 @@ class BodyOutput:
 
     verts: (B, V, 3) float32, metres, world space, posed.
     bone_transforms: (B, J, 4, 4) float32; maps canonical points to posed world points
-        (already includes the inverse rest transform), so LBS is sum_j w_j * T_j @ x.
+        (already includes the inverse rest transform and the translation), so LBS is
+        sum_j w_j * T_j @ x.
     joints: (B, J, 3) float32, posed joint (bone head) positions, world space.
     """
 
@@ -37,21 +44,34 @@ class BodyModel(ABC):
         name: "anny" | "smpl" | "smplx".
         bone_names: list[str] of length J, readable bone names.
         parents: (J,) int64 tensor, parent index per bone, -1 for the root.
-        faces: (F, 3) int64 tensor, template triangles (quads split).
+        faces: (F, 3) int64 tensor, template triangles (quads split), every component
+            (eyes, teeth included); see `shell_faces` for the outer surface only.
+        device: torch.device the tensors live on.
     """
 
     name: str
     bone_names: list[str]
     parents: torch.Tensor
     faces: torch.Tensor
+    device: torch.device
+
+    @property
+    def num_bones(self) -> int:
+        return len(self.bone_names)
 
     @abstractmethod
     def default_shape(self) -> torch.Tensor:
-        """Shape parameters of an average person: (S,) float32."""
+        """Shape parameters of the model's default person: (S,) float32."""
 
     @abstractmethod
-    def rest_pose(self, batch: int = 1) -> torch.Tensor:
-        """Pose parameters of the canonical (rest) pose, batched: (B, ...) float32."""
+    def rest_pose(self, batch: int = 1, shape: torch.Tensor | None = None) -> torch.Tensor:
+        """Pose parameters of the canonical (rest) pose, batched: (B, ...) float32.
+
+        Args:
+            batch: B.
+            shape: (S,) float32; the rest pose of some parameterizations (anny's) depends on
+                the shape. None means `default_shape()`.
+        """
 
     @abstractmethod
     def canonical(self, shape: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -79,6 +99,31 @@ class BodyModel(ABC):
             translation: optional (B, 3) float32, metres, added in world space.
         """
 
+    @abstractmethod
+    def check_motion(self, motion: Mapping[str, np.ndarray], source: str = "motion.npz") -> None:
+        """Raise InputError (naming `source`) unless `motion` fits this model (DESIGN.md §3)."""
+
+    @abstractmethod
+    def params_from_motion(self, motion: Mapping[str, np.ndarray],
+                           source: str = "motion.npz") -> dict[str, torch.Tensor]:
+        """Checked motion.npz arrays -> keyword arguments of `forward` for every frame.
+
+        Returns a dict with at least "shape" (S,), "pose" (N, ...) and "translation" (N, 3)
+        float32 tensors on `self.device`, so that `self.forward(**params)` poses all frames.
+        """
+
+    def shell_faces(self) -> torch.Tensor:
+        """Faces of the largest connected component (the outer skin): (F', 3) int64.
+
+        Indexes the full vertex array (inner parts such as eyeballs and teeth are left out,
+        their vertices unused). Use it for signed distances and body completion.
+        """
+        cached = getattr(self, "_shell_faces_cache", None)
+        if cached is None:
+            cached = largest_component_faces(self.faces)
+            self._shell_faces_cache = cached
+        return cached
+
     @staticmethod
     def skin(points: torch.Tensor, weights: torch.Tensor,
              bone_transforms: torch.Tensor) -> torch.Tensor:
@@ -91,7 +136,41 @@ class BodyModel(ABC):
         Returns:
             (B, P, 3) float32 posed points.
         """
+        if points.dim() == 3 and bone_transforms.shape[0] == 1 < points.shape[0]:
+            bone_transforms = bone_transforms.expand(points.shape[0], -1, -1, -1)
+        batch, bones = bone_transforms.shape[:2]
+        # One (P, J) @ (J, 3B) product per column of the 3x4 transforms, combined with the
+        # coordinates: no (B, P, 3, 4) blended tensor, whose slices make backward slow on CPU.
+        cols = bone_transforms[:, :, :3, :].permute(3, 1, 0, 2).reshape(4, bones, batch * 3)
+        n = weights.shape[0]
         if points.dim() == 2:
-            points = points.unsqueeze(0).expand(bone_transforms.shape[0], -1, -1)
-        blended = torch.einsum("pj,bjrc->bprc", weights, bone_transforms[:, :, :3, :])
-        return torch.einsum("bprc,bpc->bpr", blended[..., :3], points) + blended[..., 3]
+            coords = [points[:, c:c + 1] for c in range(3)]  # (P, 1) against (P, 3B)
+            out = weights @ cols[3]
+        else:
+            coords = [points[..., c].transpose(0, 1)[..., None] for c in range(3)]  # (P, B, 1)
+            out = (weights @ cols[3]).reshape(n, batch, 3)
+        for c in range(3):
+            out = torch.addcmul(out, (weights @ cols[c]).reshape(out.shape), coords[c])
+        return out.reshape(n, batch, 3).transpose(0, 1)
+
+
+def largest_component_faces(faces: torch.Tensor) -> torch.Tensor:
+    """The faces of the connected component (by shared vertices) with the most faces.
+
+    Args:
+        faces: (F, 3) int64.
+    Returns:
+        (F', 3) int64, a subset of the rows of `faces`, same vertex indices.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    f = faces.detach().cpu().numpy()
+    n = int(f.max()) + 1 if len(f) else 0
+    rows = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])
+    cols = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
+    graph = coo_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(n, n))
+    _, labels = connected_components(graph, directed=False)
+    face_label = labels[f[:, 0]]
+    keep = face_label == np.bincount(face_label).argmax()
+    return faces[torch.from_numpy(keep).to(faces.device)]
