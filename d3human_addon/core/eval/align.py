@@ -1,0 +1,88 @@
+"""Similarity alignment (scale, rotation, translation) of a result to the ground truth.
+
+`d3human eval --align` estimates one transform per sequence on frame 0 by ICP and applies it
+to every frame, so that a global scale or placement error (a monocular reconstruction cannot
+know its absolute scale) is not counted as shape error.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .proximity import MeshProximity, sample_surface
+
+
+@dataclass(frozen=True)
+class Similarity:
+    """x -> scale * rotation @ x + translation.  rotation: (3, 3), translation: (3,) metres."""
+
+    scale: float
+    rotation: np.ndarray
+    translation: np.ndarray
+
+    @staticmethod
+    def identity() -> "Similarity":
+        return Similarity(1.0, np.eye(3), np.zeros(3))
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        """(P, 3) -> (P, 3) float64."""
+        return self.scale * np.asarray(points, np.float64) @ self.rotation.T + self.translation
+
+    def compose(self, inner: "Similarity") -> "Similarity":
+        """self after inner."""
+        return Similarity(self.scale * inner.scale, self.rotation @ inner.rotation,
+                          self.apply(inner.translation))
+
+    def to_json(self) -> dict:
+        return {"scale": self.scale, "rotation": self.rotation.tolist(),
+                "translation": self.translation.tolist()}
+
+
+def umeyama(source: np.ndarray, target: np.ndarray, with_scale: bool = True) -> Similarity:
+    """Least-squares similarity mapping source points onto target points (Umeyama 1991).
+
+    Args:
+        source, target: (P, 3) float, corresponding points.
+    """
+    mu_s, mu_t = source.mean(0), target.mean(0)
+    xs, xt = source - mu_s, target - mu_t
+    cov = xt.T @ xs / len(source)
+    u, sing, vt = np.linalg.svd(cov)
+    d = np.ones(3)
+    if np.linalg.det(u) * np.linalg.det(vt) < 0:
+        d[2] = -1.0
+    rotation = u @ np.diag(d) @ vt
+    var_s = (xs ** 2).sum() / len(source)
+    scale = float((sing * d).sum() / var_s) if with_scale and var_s > 0 else 1.0
+    return Similarity(scale, rotation, mu_t - scale * rotation @ mu_s)
+
+
+def icp_similarity(source_verts: np.ndarray, source_faces: np.ndarray,
+                   target: MeshProximity, samples: int = 20_000, iterations: int = 40,
+                   seed: int = 0, trim: float = 0.9) -> Similarity:
+    """Align a source mesh to a target surface by point-to-surface ICP with scale.
+
+    Each iteration matches source samples to their closest target points, drops the worst
+    (1 - trim) fraction (parts the target does not have), and solves Umeyama.
+    Args:
+        source_verts: (V, 3) float, metres; source_faces: (F, 3) int.
+        target: proximity index of the ground-truth surface.
+    Returns:
+        the transform taking the source onto the target.
+    """
+    rng = np.random.default_rng(seed)
+    points, _ = sample_surface(source_verts, source_faces, samples, rng)
+    total = Similarity.identity()
+    moved = points
+    for _ in range(iterations):
+        closest, dist, _, _ = target.query(moved)
+        keep = dist <= np.quantile(dist, trim)
+        step = umeyama(moved[keep], closest[keep])
+        total = step.compose(total)
+        moved = total.apply(points)
+        if abs(step.scale - 1.0) < 1e-7 and np.linalg.norm(step.translation) < 1e-7 \
+                and np.abs(step.rotation - np.eye(3)).max() < 1e-7:
+            break
+    return total

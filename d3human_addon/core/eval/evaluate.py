@@ -1,0 +1,179 @@
+"""Score a result folder's posed meshes against a synthetic sequence's ground truth.
+
+Reads only `RESULT/frames/{cloth,body}_NNNNNN.ply` (so a folder holding just posed meshes
+can be scored) and `SEQ/ground_truth/frames/`. Optionally also scores the input-body
+baseline: the body model posed with the sequence's own (noisy) `SEQ/motion.npz`.
+
+Metric groups, each {"cloth", "body", "all"} (see chamfer.py for the definitions):
+    result cloth vs GT cloth, result body vs GT body (hidden parts included),
+    result cloth + body vs GT cloth + body;
+    baseline: posed body model vs GT cloth, vs GT body, vs GT cloth + body.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from .align import Similarity, icp_similarity
+from .chamfer import DEFAULT_SAMPLES, ChamferResult, Surface, chamfer
+
+PARTS = ("cloth", "body", "all")
+FRAMES_DIR = "frames"
+GT_FRAMES_DIR = os.path.join("ground_truth", "frames")
+
+
+def frame_mesh_path(folder: Path, part: str, index: int) -> Path:
+    """`folder/{part}_NNNNNN.ply` for part 'cloth' or 'body'."""
+    return Path(folder) / f"{part}_{index:06d}.ply"
+
+
+def read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """A triangle mesh file -> verts (V, 3) float64, faces (F, 3) int64. InputError if bad."""
+    import trimesh
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: mesh not found")
+    try:
+        mesh = trimesh.load(path, process=False, force="mesh")
+    except Exception as exc:  # trimesh raises many types for broken files
+        raise InputError(f"{path}: not a readable mesh ({exc})") from None
+    verts = np.asarray(mesh.vertices, np.float64)
+    faces = np.asarray(mesh.faces, np.int64)
+    if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
+        raise InputError(f"{path}: has no triangles")
+    if not np.all(np.isfinite(verts)):
+        raise InputError(f"{path}: has non-finite vertex coordinates")
+    return verts, faces
+
+
+def available_frames(folder: Path) -> list[int]:
+    """Frame indices for which both cloth and body meshes exist in `folder`."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    found = []
+    for path in folder.glob("body_*.ply"):
+        stem = path.stem[len("body_"):]
+        if stem.isdigit() and len(stem) == 6 and frame_mesh_path(folder, "cloth", int(stem)).is_file():
+            found.append(int(stem))
+    return sorted(found)
+
+
+def parse_frames(text: str | None, available: list[int]) -> list[int]:
+    """Frame selection: None = all; "0,3,5", "2-7" (inclusive), "0:24:4" (python slice)."""
+    if text is None or text.strip() == "":
+        return list(available)
+    chosen: list[int] = []
+    try:
+        for part in text.split(","):
+            part = part.strip()
+            if ":" in part:
+                pieces = [int(p) if p else None for p in part.split(":")]
+                chosen.extend(available[slice(*pieces)])
+            elif "-" in part[1:]:
+                lo, hi = part.split("-", 1)
+                chosen.extend(range(int(lo), int(hi) + 1))
+            else:
+                chosen.append(int(part))
+    except ValueError:
+        raise InputError(f"--frames {text!r}: expected e.g. '0,3,5', '2-7' or '0:24:4'") from None
+    missing = sorted(set(chosen) - set(available))
+    if missing:
+        raise InputError(f"--frames {text!r}: no ground truth for frame(s) {missing[:10]}")
+    return sorted(set(chosen))
+
+
+def _group(results: dict[str, ChamferResult]) -> dict[str, dict[str, float]]:
+    return {"cd_mm": {p: results[p].cd_mm for p in PARTS},
+            "p90_mm": {p: results[p].p90_mm for p in PARTS},
+            "accuracy_mm": {p: results[p].accuracy_mm for p in PARTS},
+            "completeness_mm": {p: results[p].completeness_mm for p in PARTS},
+            "normal_consistency": {p: results[p].normal_consistency for p in PARTS}}
+
+
+def _mean_group(per_frame: list[dict]) -> dict[str, dict[str, float]]:
+    keys = per_frame[0].keys()
+    return {k: {p: float(np.mean([f[k][p] for f in per_frame])) for p in PARTS} for k in keys}
+
+
+def _load_gt(seq: Path, index: int) -> dict[str, Surface]:
+    folder = seq / GT_FRAMES_DIR
+    cloth = Surface.of(*read_mesh(frame_mesh_path(folder, "cloth", index)))
+    body = Surface.of(*read_mesh(frame_mesh_path(folder, "body", index)))
+    return {"cloth": cloth, "body": body, "all": Surface.union(cloth, body)}
+
+
+def evaluate(result: str | os.PathLike, seq: str | os.PathLike, align: bool = False,
+             frames: str | None = None, samples: int = DEFAULT_SAMPLES, seed: int = 0,
+             baseline: bool = True) -> dict:
+    """Chamfer metrics of a result against a synthetic sequence, per frame and averaged.
+
+    Args:
+        result: folder whose `frames/` holds cloth_NNNNNN.ply and body_NNNNNN.ply (world, m).
+        seq: a synthetic sequence folder (with ground_truth/).
+        align: estimate one similarity transform by ICP on the first selected frame (result
+            cloth + body onto GT cloth + body) and apply it to every result frame.
+        frames: frame selection text (see parse_frames); default every GT frame.
+        samples: surface samples per mesh and direction.  seed: sampling seed.
+        baseline: also score the body model posed with SEQ/motion.npz.
+    Returns:
+        a JSON-ready dict: cd_mm, p90_mm, accuracy_mm, completeness_mm, normal_consistency
+        (each {"cloth", "body", "all"}, averaged over frames), the same under "baseline_"
+        prefixes, "per_frame" (list), "frames", "samples", "aligned", "alignment".
+    """
+    result, seq = Path(result), Path(seq)
+    gt_frames = available_frames(seq / GT_FRAMES_DIR)
+    if not gt_frames:
+        raise InputError(f"{seq}: no ground_truth/frames/{{cloth,body}}_NNNNNN.ply "
+                         "(only synthetic sequences can be scored)")
+    selected = parse_frames(frames, gt_frames)
+    have = set(available_frames(result / FRAMES_DIR))
+    missing = [i for i in selected if i not in have]
+    if missing:
+        raise InputError(f"{result / FRAMES_DIR}: missing cloth/body meshes for frame(s) "
+                         f"{missing[:10]}{' ...' if len(missing) > 10 else ''}")
+    if samples < 1:
+        raise InputError(f"--samples must be positive, got {samples}")
+
+    posed_baseline = _baseline_bodies(seq, selected) if baseline else None
+    transform = Similarity.identity()
+    per_frame = []
+    for n, index in enumerate(selected):
+        gt = _load_gt(seq, index)
+        cloth_v, cloth_f = read_mesh(frame_mesh_path(result / FRAMES_DIR, "cloth", index))
+        body_v, body_f = read_mesh(frame_mesh_path(result / FRAMES_DIR, "body", index))
+        if align and n == 0:
+            both = Surface.union(Surface.of(cloth_v, cloth_f), Surface.of(body_v, body_f))
+            transform = icp_similarity(both.verts, both.faces, gt["all"].proximity, seed=seed)
+        cloth = Surface.of(transform.apply(cloth_v), cloth_f)
+        body = Surface.of(transform.apply(body_v), body_f)
+        mine = {"cloth": cloth, "body": body, "all": Surface.union(cloth, body)}
+        frame_seed = seed + 1000 * index
+        entry = {"frame": index}
+        entry.update(_group({p: chamfer(mine[p], gt[p], samples, frame_seed) for p in PARTS}))
+        if posed_baseline is not None:
+            base = Surface.of(*posed_baseline[n])
+            scores = {p: chamfer(base, gt[p], samples, frame_seed) for p in PARTS}
+            entry.update({f"baseline_{k}": v for k, v in _group(scores).items()})
+        per_frame.append(entry)
+
+    summary = _mean_group([{k: v for k, v in f.items() if k != "frame"} for f in per_frame])
+    out = {"cd_mm": summary["cd_mm"]}
+    if baseline:
+        out["baseline_cd_mm"] = summary["baseline_cd_mm"]
+    out.update({k: v for k, v in summary.items() if k not in out})
+    out.update({"frames": selected, "samples": samples, "seed": seed, "aligned": align,
+                "alignment": transform.to_json(), "per_frame": per_frame})
+    return out
+
+
+def _baseline_bodies(seq: Path, frames: list[int]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The body model posed with SEQ/motion.npz for `frames`: list of (verts, faces)."""
+    from .baseline import posed_body_meshes  # torch + the body model, only when asked
+
+    return posed_body_meshes(seq, frames)

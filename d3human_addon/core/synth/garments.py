@@ -1,0 +1,273 @@
+"""Procedural garments built over a canonical body: t-shirt, long sleeves, shorts, pants, dress.
+
+A top or bottom is cut out of the body surface along smooth hem lines (the zero level of a
+per-vertex field made from heights and from the arc length along the arm/leg bones), then
+inflated by an ease (looser than the body, loosest at free hems), smoothed and pushed out
+so that it bridges the armpits and crotch instead of folding into them, and given
+procedural wrinkles. The result is an open surface (boundary loops at neck, sleeves, waist,
+legs), outside the body by at least a clearance. The dress is a lofted skirt (skirt.py).
+
+All coordinates are canonical (anny's rest A-pose): Z up, metres, facing -Y, left on +X.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import InputError
+from ..eval.proximity import MeshProximity
+from . import meshops
+
+GARMENTS = ("tshirt-shorts", "longsleeve-pants", "dress")
+
+ARM_BONES = ("shoulder01", "upperarm", "lowerarm", "wrist", "finger", "metacarpal")
+LEG_BONES = ("upperleg", "lowerleg", "foot", "toe")
+
+
+@dataclass(frozen=True)
+class BodyRig:
+    """What the garment builder needs from the canonical body.
+
+    verts: (V, 3) float64 metres; faces: (F, 3) int64; weights: (V, J) float64 rows sum to 1;
+    bone_labels: J names (anny's); joints: (J, 3) float64 rest bone heads, metres.
+    shell_faces: (F', 3) int64, the outer skin only (no eyeballs or teeth), or None when
+    faces has nothing else.
+    """
+
+    verts: np.ndarray
+    faces: np.ndarray
+    weights: np.ndarray
+    bone_labels: list[str]
+    joints: np.ndarray
+    shell_faces: np.ndarray | None = None
+
+    @property
+    def outer_faces(self) -> np.ndarray:
+        return self.faces if self.shell_faces is None else self.shell_faces
+
+    def joint(self, name: str) -> np.ndarray:
+        return self.joints[self.bone_labels.index(name)]
+
+    def group_weight(self, prefixes: tuple[str, ...], side: str | None) -> np.ndarray:
+        """Summed weight of the bones whose name starts with a prefix (and ends .L/.R)."""
+        cols = [i for i, b in enumerate(self.bone_labels)
+                if b.startswith(prefixes) and (side is None or b.endswith("." + side))]
+        return self.weights[:, cols].sum(axis=1)
+
+
+@dataclass(frozen=True)
+class Garment:
+    """One garment (possibly several pieces) in canonical space.
+
+    verts: (G, 3) float64 metres; faces: (Fg, 3) int64; pieces: (G,) int64 piece id per
+    vertex (0 = top/dress, 1 = bottom); name: the garment option it was built for.
+    """
+
+    verts: np.ndarray
+    faces: np.ndarray
+    pieces: np.ndarray
+    name: str
+
+
+@dataclass(frozen=True)
+class PieceSpec:
+    """Hem positions and ease of one piece; lengths in metres, fractions of bone lengths."""
+
+    kind: str                 # "top" | "bottom"
+    sleeve_end: float         # arc-length fraction along shoulder->elbow->wrist (0..2)
+    leg_end: float            # arc-length fraction along hip->knee->ankle (0..2)
+    ease: float               # base offset from the body
+    hem_ease: float           # extra offset reached at the free hems
+    hem_falloff: float        # distance over which the extra ease fades
+    wrinkle: float            # wrinkle amplitude
+
+
+PIECES = {
+    "tshirt": PieceSpec("top", sleeve_end=0.5, leg_end=0, ease=0.018, hem_ease=0.012,
+                        hem_falloff=0.12, wrinkle=0.003),
+    "longsleeve": PieceSpec("top", sleeve_end=1.9, leg_end=0, ease=0.016, hem_ease=0.008,
+                            hem_falloff=0.10, wrinkle=0.003),
+    "shorts": PieceSpec("bottom", sleeve_end=0, leg_end=0.55, ease=0.012, hem_ease=0.014,
+                        hem_falloff=0.12, wrinkle=0.0025),
+    "pants": PieceSpec("bottom", sleeve_end=0, leg_end=1.9, ease=0.012, hem_ease=0.008,
+                       hem_falloff=0.12, wrinkle=0.0025),
+}
+OUTFITS = {"tshirt-shorts": ("tshirt", "shorts"), "longsleeve-pants": ("longsleeve", "pants")}
+
+# A top's hem and a bottom's waistband overlap by this much, so no skin shows between them;
+# the top is looser there than the waistband (which stays snug), so they never touch.
+OVERLAP = 0.03
+WAISTBAND_EASE = 0.007
+# A top's lower hem sits this far above the root (pelvis) joint, at the hip bones.
+HEM_ABOVE_PELVIS = 0.02
+
+
+def chain_coordinate(points: np.ndarray, chain: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Arc length of each point's projection onto a bone polyline, in segments and metres.
+
+    Args:
+        points: (P, 3).  chain: polyline vertices, e.g. [shoulder, elbow, wrist].
+    Returns:
+        t: (P,) float64 in [0, len(chain) - 1], whole numbers at the joints;
+        metres: (P,) float64 the same arc length in metres.
+    """
+    best = np.full(len(points), np.inf)
+    t = np.zeros(len(points))
+    metres = np.zeros(len(points))
+    start = 0.0
+    for k in range(len(chain) - 1):
+        a, b = chain[k], chain[k + 1]
+        seg = b - a
+        length = float(np.linalg.norm(seg))
+        u = np.clip((points - a) @ seg / length ** 2, 0.0, 1.0)
+        dist = np.linalg.norm(points - (a + u[:, None] * seg), axis=1)
+        closer = dist < best
+        best = np.where(closer, dist, best)
+        t = np.where(closer, k + u, t)
+        metres = np.where(closer, start + u * length, metres)
+        start += length
+    return t, metres
+
+
+def _segment_lengths(chain):
+    return [float(np.linalg.norm(chain[k + 1] - chain[k])) for k in range(len(chain) - 1)]
+
+
+def _limb_field(rig: BodyRig, bones: tuple[str, ...], chain_names: list[str], end: float,
+                side: str) -> np.ndarray:
+    """Signed distance (metres, along the limb) to a hem at fraction `end` of the chain;
+    positive on the body side of the hem, +inf off the limb."""
+    chain = [rig.joint(f"{name}.{side}") for name in chain_names]
+    _, metres = chain_coordinate(rig.verts, chain)
+    lengths = _segment_lengths(chain)
+    whole = int(np.floor(end))
+    hem = sum(lengths[:whole]) + (end - whole) * lengths[min(whole, len(lengths) - 1)]
+    on_limb = rig.group_weight(bones, side) > 0.5
+    return np.where(on_limb, hem - metres, np.inf)
+
+
+def piece_fields(rig: BodyRig, spec: PieceSpec, outfit_overlap: bool) -> tuple[np.ndarray, list]:
+    """The hem field of a piece (>= 0 on the piece) and its free-hem fields (for the ease).
+
+    Heights are relative to the pelvis (root head) and neck joints, so they follow the
+    phenotype.
+    """
+    z = rig.verts[:, 2]
+    pelvis = rig.joint("root")[2]
+    free = []
+    if spec.kind == "top":
+        neck = rig.joint("neck01")
+        # A crew neck: a plane through the neck base, lower at the front (-Y) than the back.
+        neckline = (neck[2] - 0.012 + 0.45 * (rig.verts[:, 1] - neck[1])) - z
+        bottom = z - (pelvis + HEM_ABOVE_PELVIS)
+        sleeves = [_limb_field(rig, ARM_BONES, ["upperarm01", "lowerarm01", "wrist"],
+                               spec.sleeve_end, s) for s in "LR"]
+        field = np.minimum.reduce([neckline, bottom] + sleeves)
+        free = [bottom] + sleeves
+    else:
+        waist = (pelvis + HEM_ABOVE_PELVIS + (OVERLAP if outfit_overlap else 0.0)) - z
+        legs = [_limb_field(rig, LEG_BONES, ["upperleg01", "lowerleg01", "foot"],
+                            spec.leg_end, s) for s in "LR"]
+        # Arms hang beside the hips in the A-pose; their skin is never part of a bottom.
+        arms = 0.1 * (0.5 - rig.group_weight(ARM_BONES, None))
+        field = np.minimum.reduce([waist, arms] + legs)
+        free = legs
+    return field, free
+
+
+def inflate(verts: np.ndarray, faces: np.ndarray, normals: np.ndarray, ease: np.ndarray,
+            body: MeshProximity, iterations: int = 12, clearance: float = 0.7) -> np.ndarray:
+    """Offset a patch of the body surface outwards and relax it into a cloth-like shell.
+
+    Laplacian smoothing bridges concave creases (armpits, crotch, between the buttocks)
+    that a plain normal offset would fold into; after each round, points closer to the body
+    than `clearance * ease` are pushed back out along the body's outward direction.
+    Args:
+        verts: (G, 3) points on the body.  normals: (G, 3) body normals there.
+        ease: (G,) metres.  body: proximity index of the canonical body.
+    Returns:
+        (G, 3) float64 offset points.
+    """
+    op = meshops.smoothing_operator(faces, len(verts))
+    shell = verts + ease[:, None] * normals
+    minimum = clearance * ease
+    for _ in range(iterations):
+        shell = meshops.smooth(shell, op, 3, 0.5)
+        shell = push_outside(shell, body, minimum)
+    return shell
+
+
+def push_outside(points: np.ndarray, body: MeshProximity, minimum: np.ndarray | float) -> np.ndarray:
+    """Move points that are inside the body, or nearer than `minimum` (metres), out to it."""
+    signed, _, direction = body.signed_distance(points)
+    deficit = np.asarray(minimum) - signed
+    deficit = np.where(deficit > 0, deficit, 0.0)
+    return points + deficit[:, None] * direction
+
+
+def wrinkles(verts: np.ndarray, normals: np.ndarray, amplitude: float,
+             rng: np.random.Generator) -> np.ndarray:
+    """Low-amplitude folds: a few sinusoids of the canonical position along the normal.
+
+    Wave vectors lean towards Z, so folds run mostly around the torso and limbs, as gravity
+    and bending make them.
+    """
+    offset = np.zeros(len(verts))
+    for wavelength, weight in ((0.09, 1.0), (0.05, 0.5), (0.03, 0.25)):
+        for _ in range(2):
+            direction = rng.normal(size=3) * [0.5, 0.5, 1.0]
+            direction /= np.linalg.norm(direction)
+            k = 2.0 * np.pi / wavelength
+            offset += weight * np.sin(k * verts @ direction + rng.uniform(0, 2 * np.pi))
+    offset *= amplitude / 2.0
+    return verts + offset[:, None] * normals
+
+
+def build_piece(rig: BodyRig, body: MeshProximity, spec: PieceSpec, outfit_overlap: bool,
+                rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """One top or bottom: cut, inflate, wrinkle, keep outside. Returns verts, faces."""
+    field, free = piece_fields(rig, spec, outfit_overlap)
+    finite = np.where(np.isfinite(field), field, 1.0)
+    hem = np.min([np.where(np.isfinite(f), f, 1e3) for f in free], axis=0)
+    normals = meshops.vertex_normals(rig.verts, rig.faces)
+    verts, faces, attrs = meshops.cut_by_field(rig.verts, rig.faces, finite,
+                                               {"normal": normals, "hem": hem, "z": rig.verts[:, 2]})
+    verts, faces, attrs = meshops.keep_largest_components(verts, faces, attrs)
+    if len(faces) == 0:
+        raise InputError(f"garment piece {spec.kind} came out empty for this body")
+    normal = attrs["normal"] / np.maximum(np.linalg.norm(attrs["normal"], axis=1, keepdims=True), 1e-12)
+    loose = np.clip(1.0 - attrs["hem"] / spec.hem_falloff, 0.0, 1.0) ** 2
+    ease = spec.ease + spec.hem_ease * loose
+    if spec.kind == "bottom":
+        # A snug waistband over the top few centimetres (under the top's hem when layered).
+        waist_z = rig.joint("root")[2] + HEM_ABOVE_PELVIS + (OVERLAP if outfit_overlap else 0.0)
+        band = np.clip((attrs["z"] - (waist_z - 0.05)) / 0.02, 0.0, 1.0)
+        ease = ease * (1.0 - band) + WAISTBAND_EASE * band
+    shell = inflate(verts, faces, normal, ease, body)
+    shell_normals = meshops.vertex_normals(shell, faces)
+    shell = wrinkles(shell, shell_normals, spec.wrinkle, rng)
+    return push_outside(shell, body, 0.5 * ease), faces
+
+
+def build_garment(rig: BodyRig, name: str, seed: int = 0) -> Garment:
+    """The garment `name` (one of GARMENTS) for a canonical body.
+
+    Args:
+        rig: the canonical body.  name: garment option.  seed: wrinkle pattern seed.
+    Returns:
+        Garment in canonical space.
+    """
+    rng = np.random.default_rng(seed)
+    body = MeshProximity(rig.verts, rig.outer_faces)
+    if name == "dress":
+        from .skirt import build_dress
+        verts, faces = build_dress(rig, body, rng)
+        return Garment(verts, faces, np.zeros(len(verts), np.int64), name)
+    if name not in OUTFITS:
+        raise InputError(f"unknown garment {name!r}; choose one of {', '.join(GARMENTS)}")
+    parts = [build_piece(rig, body, PIECES[p], True, rng) for p in OUTFITS[name]]
+    verts, faces = meshops.concat_meshes(parts)
+    pieces = np.concatenate([np.full(len(v), i, np.int64) for i, (v, _) in enumerate(parts)])
+    return Garment(verts, faces, pieces, name)

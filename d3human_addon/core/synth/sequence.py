@@ -1,0 +1,302 @@
+"""Synthetic clothed-human sequences with exact ground truth (`d3human synth`).
+
+    data = prepare(SynthConfig(garment="tshirt-shorts", frames=24, resolution=256))
+    write_sequence(folder, data, render=scene.render_synth.render_sequence)
+
+`prepare` does everything but the pixels: an anny body with a phenotype, a procedural
+garment skinned to it, a motion (exact, and noisy like a pose estimator's), the posed
+meshes, a static camera framing every frame, and the RenderSpec for Cycles. The renderer
+is passed in because core never imports bpy.
+
+Folder written (DESIGN.md section 3): sequence.json, camera.json, motion.npz (noisy),
+images/ masks/ normals/, video.mp4, synth.json (the recipe), ground_truth/ with
+motion.npz (exact), canonical_body.ply, canonical_cloth.ply, cloth_skin.npz (garment
+weights) and frames/{body,cloth}_NNNNNN.ply (posed, world space, metres).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..io.atomic import save_npz, write_json
+from . import garments as G
+from .motion import MOTIONS, NoiseSpec, add_noise, build_rotations
+from .ply import write_ply
+from .scene_spec import LABEL_BODY, LABEL_CLOTH, MaterialSpec, MeshTrack, RenderSpec
+from .skinning import garment_weights, resolve_collisions
+
+PHENOTYPE_RANGES = {"gender": (0.0, 1.0), "age": (0.45, 0.75), "muscle": (0.3, 0.7),
+                    "weight": (0.3, 0.7), "height": (0.35, 0.75), "proportions": (0.4, 0.6)}
+SKIN_TONES = ((0.80, 0.56, 0.44), (0.62, 0.42, 0.30), (0.40, 0.25, 0.16), (0.88, 0.70, 0.58))
+CLOTH_COLOURS = ((0.70, 0.08, 0.08), (0.08, 0.20, 0.60), (0.10, 0.45, 0.15), (0.85, 0.65, 0.10),
+                 (0.35, 0.10, 0.50), (0.05, 0.05, 0.05), (0.90, 0.90, 0.88))
+FRAME_MARGIN = 1.12       # image-space margin around the person's extent over all frames
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """Recipe of a synthetic sequence (every field is recorded in synth.json).
+
+    phenotype: 6 values in [0, 1] (anny's order) or None for a seeded random adult.
+    noise_scale: multiplies the default NoiseSpec (0 gives motion.npz == ground truth).
+    fov_deg: vertical field of view of the camera.
+    """
+
+    garment: str = "tshirt-shorts"
+    frames: int = 24
+    resolution: int = 256
+    motion: str = "turn"
+    seed: int = 0
+    fps: int = 30
+    samples: int = 16
+    threads: int = 2
+    fov_deg: float = 45.0
+    phenotype: tuple[float, ...] | None = None
+    noise: NoiseSpec = field(default_factory=NoiseSpec)
+    noise_scale: float = 1.0
+
+    def check(self) -> None:
+        if self.garment not in G.GARMENTS:
+            raise InputError(f"--garment {self.garment!r}: choose one of {', '.join(G.GARMENTS)}")
+        if self.motion not in MOTIONS:
+            raise InputError(f"--motion {self.motion!r}: choose one of {', '.join(MOTIONS)}")
+        if not 1 <= self.frames <= 10000:
+            raise InputError(f"--frames must be between 1 and 10000, got {self.frames}")
+        if not 16 <= self.resolution <= 4096:
+            raise InputError(f"--resolution must be between 16 and 4096, got {self.resolution}")
+        if self.samples < 1 or self.threads < 1 or self.fps < 1:
+            raise InputError("--samples, --threads and --fps must be positive")
+        if not 10.0 <= self.fov_deg <= 120.0:
+            raise InputError(f"--fov must be between 10 and 120 degrees, got {self.fov_deg}")
+        if self.noise_scale < 0:
+            raise InputError(f"--noise-scale must be >= 0, got {self.noise_scale}")
+        if self.phenotype is not None and (len(self.phenotype) != 6 or
+                                           min(self.phenotype) < 0 or max(self.phenotype) > 1):
+            raise InputError("--phenotype needs 6 values in [0, 1]")
+
+
+@dataclass
+class SynthData:
+    """Everything `write_sequence` writes. Arrays float32 unless said.
+
+    body_faces, cloth_faces: (F, 3) int32.  canonical_body (V, 3), canonical_cloth (G, 3).
+    body_frames (N, V, 3), cloth_frames (N, G, 3): posed, world, metres.
+    cloth_weights: (G, J).  motion_exact, motion_noisy: motion.npz dicts.
+    K (3, 3), world_to_camera (4, 4) float64.  render: the RenderSpec.  stats: numbers for
+    synth.json.
+    """
+
+    config: SynthConfig
+    body_faces: np.ndarray
+    cloth_faces: np.ndarray
+    canonical_body: np.ndarray
+    canonical_cloth: np.ndarray
+    body_frames: np.ndarray
+    cloth_frames: np.ndarray
+    cloth_weights: np.ndarray
+    bone_labels: list[str]
+    motion_exact: dict
+    motion_noisy: dict
+    K: np.ndarray
+    world_to_camera: np.ndarray
+    render: RenderSpec
+    stats: dict
+
+
+def random_phenotype(rng: np.random.Generator) -> np.ndarray:
+    """A plausible adult, (6,) float64 in anny's phenotype order."""
+    return np.array([rng.uniform(*PHENOTYPE_RANGES[k]) for k in PHENOTYPE_RANGES])
+
+
+def frame_camera(points: np.ndarray, resolution: int, fov_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """A level camera on the -Y side looking along +Y that sees every point with a margin.
+
+    Args:
+        points: (P, 3) world points of all frames.
+    Returns:
+        K (3, 3) and world_to_camera (4, 4), float64, OpenCV conventions.
+    """
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    half = 0.5 * (hi - lo) * FRAME_MARGIN
+    tan = math.tan(math.radians(fov_deg) / 2.0)
+    # Extent is measured on the nearest plane of the box, where perspective enlarges it most.
+    distance = max(half[2], half[0]) / tan
+    eye = np.array([centre[0], lo[1] - distance, centre[2]])
+    rotation = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+    world_to_camera = np.eye(4)
+    world_to_camera[:3, :3] = rotation
+    world_to_camera[:3, 3] = -rotation @ eye
+    focal = 0.5 * resolution / tan
+    c = (resolution - 1) / 2.0
+    K = np.array([[focal, 0.0, c], [0.0, focal, c], [0.0, 0.0, 1.0]])
+    return K, world_to_camera
+
+
+def _materials(rng: np.random.Generator, garment: str) -> tuple[MaterialSpec, tuple]:
+    skin = MaterialSpec("skin", SKIN_TONES[rng.integers(len(SKIN_TONES))], roughness=0.5)
+    picks = rng.choice(len(CLOTH_COLOURS), size=4, replace=False)
+    colour = [CLOTH_COLOURS[i] for i in picks]
+    if garment == "dress":
+        return skin, (MaterialSpec("checker", colour[0], colour[1], scale=14.0, roughness=0.8),)
+    return skin, (MaterialSpec("stripes", colour[0], colour[1], scale=12.0, roughness=0.8),
+                  MaterialSpec("checker", colour[2], colour[3], scale=16.0, roughness=0.8))
+
+
+def _pose(body, rotations, offset, shape) -> "np.ndarray":
+    import torch
+
+    shape_t = torch.as_tensor(shape, dtype=torch.float32)
+    root = body.standing_translation(shape_t)[None] + torch.as_tensor(offset, dtype=torch.float32)
+    return body.pose_from_rotations(torch.as_tensor(rotations, dtype=torch.float32), root,
+                                    shape=shape_t)
+
+
+def _motion_dict(body, pose, shape) -> dict:
+    return {"body_model": np.asarray("anny"), "bone_labels": np.asarray(body.bone_names),
+            "phenotype": np.asarray(shape, np.float32),
+            "pose": pose.detach().cpu().numpy().astype(np.float32)}
+
+
+def prepare(config: SynthConfig) -> SynthData:
+    """Build the bodies, garment, motions, camera and RenderSpec of a sequence (no pixels)."""
+    import torch
+
+    from ..body import BodyModel, load_body_model
+    from ..render.camera import Camera, to_blender
+
+    config.check()
+    tic = time.perf_counter()
+    rng = np.random.default_rng(config.seed)
+    body = load_body_model("anny")
+    phenotype = (np.asarray(config.phenotype, np.float64) if config.phenotype is not None
+                 else random_phenotype(rng))
+    shape = torch.as_tensor(phenotype, dtype=torch.float32)
+    verts, joints = body.canonical(shape)
+    faces = body.faces.cpu().numpy()
+    rig = G.BodyRig(verts.double().numpy(), faces.astype(np.int64),
+                    body.skinning_weights().double().cpu().numpy(), list(body.bone_names),
+                    joints.double().numpy(), body.shell_faces().cpu().numpy().astype(np.int64))
+    garment = G.build_garment(rig, config.garment, seed=config.seed)
+    weights = garment_weights(garment, rig)
+
+    leg_scale = 0.5 if config.garment == "dress" else 1.0
+    rotations, offset = build_rotations(rig.bone_labels, config.frames, config.motion, leg_scale)
+    noisy_rot, noisy_off, noisy_shape = add_noise(rotations, offset, phenotype, rig.bone_labels,
+                                                  config.noise.scaled(config.noise_scale), rng)
+    with torch.no_grad():
+        pose = _pose(body, rotations, offset, phenotype)
+        noisy_pose = _pose(body, noisy_rot, noisy_off, noisy_shape)
+        posed = body.forward(shape, pose)
+        cloth = BodyModel.skin(torch.as_tensor(garment.verts, dtype=torch.float32),
+                               torch.as_tensor(weights, dtype=torch.float32),
+                               posed.bone_transforms)
+    body_frames = posed.verts.numpy().astype(np.float64)
+    cloth_frames = np.stack([resolve_collisions(c, b, rig.outer_faces, faces=garment.faces)
+                             for c, b in zip(cloth.numpy(), body_frames)])
+    pushed = float(np.abs(cloth_frames - cloth.numpy()).max())
+
+    K, world_to_camera = frame_camera(np.concatenate([body_frames.reshape(-1, 3),
+                                                      cloth_frames.reshape(-1, 3)]),
+                                      config.resolution, config.fov_deg)
+    blender = to_blender(Camera(torch.from_numpy(K), torch.from_numpy(world_to_camera),
+                                config.resolution, config.resolution))
+    skin, cloth_materials = _materials(rng, config.garment)
+    piece_of_face = garment.pieces[garment.faces[:, 0]].astype(np.int32)
+    tracks = (
+        MeshTrack("Body", LABEL_BODY, faces.astype(np.int32), body_frames.astype(np.float32),
+                  rig.verts.astype(np.float32), (skin,), np.zeros(len(faces), np.int32)),
+        MeshTrack("Cloth", LABEL_CLOTH, garment.faces.astype(np.int32),
+                  cloth_frames.astype(np.float32), garment.verts.astype(np.float32),
+                  cloth_materials, piece_of_face),
+    )
+    render = RenderSpec(config.resolution, config.resolution, K, world_to_camera, blender, tracks,
+                        samples=config.samples, threads=config.threads, seed=config.seed)
+    stats = {"phenotype": phenotype.tolist(), "noisy_phenotype": noisy_shape.tolist(),
+             "body_vertices": int(len(rig.verts)), "cloth_vertices": int(len(garment.verts)),
+             "cloth_faces": int(len(garment.faces)),
+             "max_collision_push_m": pushed, "prepare_seconds": time.perf_counter() - tic}
+    return SynthData(config, faces.astype(np.int32), garment.faces.astype(np.int32),
+                     rig.verts.astype(np.float32), garment.verts.astype(np.float32),
+                     body_frames.astype(np.float32), cloth_frames.astype(np.float32),
+                     weights.astype(np.float32), list(rig.bone_labels),
+                     _motion_dict(body, pose, phenotype),
+                     _motion_dict(body, noisy_pose, noisy_shape), K, world_to_camera, render, stats)
+
+
+def write_ground_truth(folder: str | os.PathLike, data: SynthData) -> None:
+    """sequence files that need no rendering: camera, motions, ground truth meshes."""
+    from ..body import save_motion
+
+    folder = Path(folder)
+    cfg = data.config
+    write_json(folder / "sequence.json", {
+        "format": "d3human-sequence", "version": 1, "fps": cfg.fps, "width": cfg.resolution,
+        "height": cfg.resolution, "frames": cfg.frames, "body_model": "anny"})
+    write_json(folder / "camera.json", {"K": data.K.tolist(),
+                                        "world_to_camera": data.world_to_camera.tolist()})
+    for path, motion in ((folder / "motion.npz", data.motion_noisy),
+                         (folder / "ground_truth" / "motion.npz", data.motion_exact)):
+        save_motion(path, "anny", **{k: v for k, v in motion.items() if k != "body_model"})
+    gt = folder / "ground_truth"
+    write_ply(gt / "canonical_body.ply", data.canonical_body, data.body_faces)
+    write_ply(gt / "canonical_cloth.ply", data.canonical_cloth, data.cloth_faces)
+    save_npz(gt / "cloth_skin.npz", bone_labels=np.asarray(data.bone_labels),
+             weights=data.cloth_weights)
+    for i in range(cfg.frames):
+        write_ply(gt / "frames" / f"body_{i:06d}.ply", data.body_frames[i], data.body_faces)
+        write_ply(gt / "frames" / f"cloth_{i:06d}.ply", data.cloth_frames[i], data.cloth_faces)
+
+
+def encode_video(folder: str | os.PathLike, fps: int) -> Path:
+    """images/*.png -> video.mp4 (OpenCV 'mp4v'), so importers can be tested on a video."""
+    import cv2
+
+    folder = Path(folder)
+    frames = sorted((folder / "images").glob("[0-9]" * 6 + ".png"))
+    if not frames:
+        raise InputError(f"{folder / 'images'}: no frames to encode")
+    first = cv2.imread(str(frames[0]))
+    height, width = first.shape[:2]
+    path = folder / "video.mp4"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), float(fps),
+                             (width, height))
+    if not writer.isOpened():
+        raise InputError(f"{path}: OpenCV cannot write mp4v video here")
+    try:
+        for frame in frames:
+            writer.write(cv2.imread(str(frame)))
+    finally:
+        writer.release()
+    return path
+
+
+def write_sequence(folder: str | os.PathLike, data: SynthData, render) -> dict:
+    """Write the whole sequence into `folder` (normally a temporary folder; see atomic_dir).
+
+    Args:
+        render: callable(RenderSpec, folder, progress=None) -> timings dict, i.e.
+            scene.render_synth.render_sequence (bpy).
+    Returns:
+        the synth.json content.
+    """
+    folder = Path(folder)
+    write_ground_truth(folder, data)
+    tic = time.perf_counter()
+    timings = render(data.render, folder)
+    render_seconds = time.perf_counter() - tic
+    encode_video(folder, data.config.fps)
+    config = asdict(data.config)
+    info = {"format": "d3human-synth", "version": 1, "config": config,
+            "noise": asdict(data.config.noise.scaled(data.config.noise_scale)),
+            "stats": data.stats, "render": {**timings, "total_seconds": render_seconds}}
+    write_json(folder / "synth.json", json.loads(json.dumps(info, default=float)))
+    return info

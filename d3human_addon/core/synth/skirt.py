@@ -1,0 +1,99 @@
+"""The dress: a strapless tube from the chest to above the knees, flaring below the hips.
+
+It is lofted rather than cut from the body, because a skirt spans the gap between the legs.
+Each ring is the convex hull of the body's cross-section at its height (arms left out),
+expressed as a radius per angle about a vertical axis through the pelvis, plus the ease;
+below the hips the radius grows at least linearly (the flare) and vertical flutes deepen
+towards the hem. A surface r(theta, z) over a cylinder cannot intersect itself.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..eval.proximity import MeshProximity
+from .garments import ARM_BONES, BodyRig, push_outside
+
+RING_SPACING = 0.012       # metres between rings
+ANGLES = 128               # vertices per ring
+TOP_EASE, HIP_EASE = 0.012, 0.02
+FLARE_DEG = 14.0
+FLUTES, FLUTE_DEPTH = 9, 0.012
+
+
+def _hull_radius(points: np.ndarray, theta: np.ndarray, directions: int = 256) -> np.ndarray:
+    """Radius, per angle theta, of the convex hull of 2D points about the origin.
+
+    The hull is the intersection of half-planes x . u(phi) <= h(phi) (h the support
+    function); along direction theta it ends at min over phi of h(phi) / cos(phi - theta).
+    Args:
+        points: (P, 2), the origin inside their hull.  theta: (T,) radians.
+    Returns:
+        (T,) float64 metres.
+    """
+    phi = np.linspace(0.0, 2.0 * np.pi, directions, endpoint=False)
+    u = np.stack([np.cos(phi), np.sin(phi)], 1)
+    support = (points @ u.T).max(axis=0)                       # (directions,)
+    cos = np.cos(phi[None, :] - theta[:, None])
+    ratio = np.where(cos > 1e-3, support[None, :] / np.maximum(cos, 1e-3), np.inf)
+    return ratio.min(axis=1)
+
+
+def _circular_smooth(values: np.ndarray, iterations: int, axis: int) -> np.ndarray:
+    for _ in range(iterations):
+        values = 0.5 * values + 0.25 * (np.roll(values, 1, axis) + np.roll(values, -1, axis))
+    return values
+
+
+def _smooth_rows(values: np.ndarray, iterations: int) -> np.ndarray:
+    for _ in range(iterations):
+        padded = np.concatenate([values[:1], values, values[-1:]])
+        values = 0.5 * values + 0.25 * (padded[:-2] + padded[2:])
+    return values
+
+
+def dress_heights(rig: BodyRig) -> tuple[float, float, float]:
+    """(top, hip, bottom) heights of the dress, metres, from the body's joints."""
+    top = rig.joint("upperarm01.L")[2] - 0.14
+    hip = rig.joint("upperleg01.L")[2] - 0.04
+    bottom = rig.joint("lowerleg01.L")[2] + 0.07
+    return float(top), float(hip), float(bottom)
+
+
+def build_dress(rig: BodyRig, body: MeshProximity,
+                rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """The dress surface in canonical space: verts (G, 3) float64, faces (F, 3) int64."""
+    top, hip, bottom = dress_heights(rig)
+    rings = int(np.ceil((top - bottom) / RING_SPACING)) + 1
+    z = np.linspace(top, bottom, rings)
+    theta = np.linspace(0.0, 2.0 * np.pi, ANGLES, endpoint=False)
+    centre = rig.joint("root")[:2]
+    torso = rig.group_weight(ARM_BONES, None) < 0.3
+    pts = rig.verts[torso]
+
+    radius = np.zeros((rings, ANGLES))
+    for i, zi in enumerate(z):
+        near = np.abs(pts[:, 2] - zi) < 0.6 * RING_SPACING + 0.004
+        radius[i] = _hull_radius(pts[near, :2] - centre, theta)
+    radius = _smooth_rows(_circular_smooth(radius, 4, axis=1), 2)
+    below = np.clip((hip - z) / max(hip - bottom, 1e-6), 0.0, 1.0)
+    above = np.clip((top - z) / max(top - hip, 1e-6), 0.0, 1.0)
+    radius += TOP_EASE + (HIP_EASE - TOP_EASE) * np.where(z > hip, above, 1.0)[:, None]
+    hip_ring = radius[np.argmin(np.abs(z - hip))]
+    flare = hip_ring[None, :] + np.tan(np.radians(FLARE_DEG)) * np.clip(hip - z, 0, None)[:, None]
+    radius = np.where((z < hip)[:, None], np.maximum(radius, flare), radius)
+    radius = _smooth_rows(radius, 3)
+    phase = rng.uniform(0, 2 * np.pi)
+    radius += FLUTE_DEPTH * below[:, None] ** 1.5 * 0.5 * (1 + np.sin(FLUTES * theta + phase))[None]
+
+    verts = np.stack([centre[0] + radius * np.cos(theta)[None],
+                      centre[1] + radius * np.sin(theta)[None],
+                      np.broadcast_to(z[:, None], radius.shape)], -1).reshape(-1, 3)
+    ring = np.arange(rings - 1)[:, None] * ANGLES
+    j = np.arange(ANGLES)[None, :]
+    a, d = ring + j, ring + (j + 1) % ANGLES
+    b, c = a + ANGLES, d + ANGLES
+    # Rings run downwards and angles counter-clockwise seen from above: (a, b, c) faces out.
+    faces = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3),
+                            np.stack([a, c, d], -1).reshape(-1, 3)]).astype(np.int64)
+    return push_outside(verts, body, 0.008), faces
