@@ -7,7 +7,11 @@ baseline: the body model posed with the sequence's own (noisy) `SEQ/motion.npz`.
 Metric groups, each {"cloth", "body", "all"} (see chamfer.py for the definitions):
     result cloth vs GT cloth, result body vs GT body (hidden parts included),
     result cloth + body vs GT cloth + body;
-    baseline: posed body model vs GT cloth, vs GT body, vs GT cloth + body.
+    baseline: the posed body model vs GT body and vs GT cloth + body; for the cloth, the
+    part of the posed body model that the garment covers (faces within COVER_RADIUS_M of
+    the GT cloth) vs GT cloth: the body as a stand-in for a tight garment, what a user has
+    before reconstruction. (The whole body against the cloth would be dominated by head
+    and limbs that no garment covers, and would make the clothing baseline meaningless.)
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ from .chamfer import DEFAULT_SAMPLES, ChamferResult, Surface, chamfer
 PARTS = ("cloth", "body", "all")
 FRAMES_DIR = "frames"
 GT_FRAMES_DIR = os.path.join("ground_truth", "frames")
+COVER_RADIUS_M = 0.05
 
 
 def frame_mesh_path(folder: Path, part: str, index: int) -> Path:
@@ -158,7 +163,8 @@ def evaluate(result: str | os.PathLike, seq: str | os.PathLike, align: bool = Fa
         entry.update(_group({p: chamfer(mine[p], gt[p], samples, frame_seed) for p in PARTS}))
         if posed_baseline is not None:
             base = Surface.of(*posed_baseline[n])
-            scores = {p: chamfer(base, gt[p], samples, frame_seed) for p in PARTS}
+            bases = {"cloth": covered_part(base, gt["cloth"]), "body": base, "all": base}
+            scores = {p: chamfer(bases[p], gt[p], samples, frame_seed) for p in PARTS}
             entry.update({f"baseline_{k}": v for k, v in _group(scores).items()})
         per_frame.append(entry)
 
@@ -170,6 +176,17 @@ def evaluate(result: str | os.PathLike, seq: str | os.PathLike, align: bool = Fa
     out.update({"frames": selected, "samples": samples, "seed": seed, "aligned": align,
                 "alignment": transform.to_json(), "per_frame": per_frame})
     return out
+
+
+def covered_part(body: Surface, cloth: Surface, radius: float = COVER_RADIUS_M) -> Surface:
+    """The faces of `body` whose centroid lies within `radius` of `cloth`."""
+    centroids = body.verts[body.faces].mean(axis=1)
+    _, distance, _, _ = cloth.proximity.query(centroids)
+    keep = body.faces[distance < radius]
+    if len(keep) == 0:
+        return body
+    used, compact = np.unique(keep, return_inverse=True)
+    return Surface.of(body.verts[used], compact.reshape(-1, 3))
 
 
 def _baseline_bodies(seq: Path, frames: list[int]) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -46,6 +46,9 @@ def test_ground_truth_against_itself(gt_seq, tmp_path, capsys):
         assert report["normal_consistency"][part] > 0.999
         # The noisy body model is a real baseline: far from the ground truth.
         assert report["baseline_cd_mm"][part] > 5.0
+    # The clothing baseline is the covered part of the body, not the whole body: a garment
+    # over the torso is a few centimetres from it, not tens (head and limbs left out).
+    assert report["baseline_cd_mm"]["cloth"] < 40.0
     assert report["frames"] == [0, 1]
     assert "per_frame" not in report
 
