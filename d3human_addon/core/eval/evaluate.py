@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..io.ply import read_mesh
 from .align import Similarity, icp_similarity
 from .chamfer import DEFAULT_SAMPLES, ChamferResult, Surface, chamfer
 
@@ -34,26 +35,6 @@ COVER_RADIUS_M = 0.05
 def frame_mesh_path(folder: Path, part: str, index: int) -> Path:
     """`folder/{part}_NNNNNN.ply` for part 'cloth' or 'body'."""
     return Path(folder) / f"{part}_{index:06d}.ply"
-
-
-def read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """A triangle mesh file -> verts (V, 3) float64, faces (F, 3) int64. InputError if bad."""
-    import trimesh
-
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: mesh not found")
-    try:
-        mesh = trimesh.load(path, process=False, force="mesh")
-    except Exception as exc:  # trimesh raises many types for broken files
-        raise InputError(f"{path}: not a readable mesh ({exc})") from None
-    verts = np.asarray(mesh.vertices, np.float64)
-    faces = np.asarray(mesh.faces, np.int64)
-    if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
-        raise InputError(f"{path}: has no triangles")
-    if not np.all(np.isfinite(verts)):
-        raise InputError(f"{path}: has non-finite vertex coordinates")
-    return verts, faces
 
 
 def available_frames(folder: Path) -> list[int]:

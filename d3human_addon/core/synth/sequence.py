@@ -29,7 +29,7 @@ from ..errors import InputError
 from ..io.atomic import save_npz, write_json
 from . import garments as G
 from .motion import MOTIONS, NoiseSpec, add_noise, build_rotations
-from .ply import write_ply
+from ..io.ply import write_ply
 from .scene_spec import LABEL_BODY, LABEL_CLOTH, MaterialSpec, MeshTrack, RenderSpec
 from .skinning import garment_weights, resolve_collisions
 

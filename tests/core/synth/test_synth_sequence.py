@@ -15,7 +15,7 @@ import torch
 
 from d3human_addon import cli
 from d3human_addon.core.body import load_body_model, load_motion
-from d3human_addon.core.eval.evaluate import read_mesh
+from d3human_addon.core.io.ply import read_mesh
 from d3human_addon.core.io.sequence import load_sequence, validate
 from d3human_addon.core.render.camera import Camera
 from d3human_addon.core.render.shading import rasterize_mesh, render_face_labels, render_normals
