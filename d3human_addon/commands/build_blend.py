@@ -1,0 +1,48 @@
+"""`d3human build-blend RESULT --out scene.blend`: the add-on's scene, built headless."""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+HELP = "build the rigged, animated Blender scene of a result folder (needs bpy)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("result", help="result folder written by `d3human reconstruct`")
+    parser.add_argument("--out", required=True, help="the .blend file to write")
+    parser.add_argument("--preview", help="also render a Workbench PNG of frame 0 here")
+    parser.add_argument("--name", default="reconstruction", help="collection name")
+
+
+def run(args) -> int:
+    from ..core.errors import InputError
+    from ..core.io.atomic import atomic_path
+    from ..core.io.result import load_result
+
+    try:
+        import bpy
+    except ImportError:
+        raise InputError("build-blend needs Blender's Python module `bpy` (pip install "
+                         "bpy==5.0.1) or run it inside Blender") from None
+    from ..scene.build import build_scene, render_preview
+
+    out = Path(args.out).resolve()
+    if out.suffix != ".blend":
+        raise InputError(f"{out}: the output must end in .blend")
+    result = load_result(args.result)
+    bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
+    cache_dir = out.parent / (out.stem + "_cache")
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    build_scene(result, name=args.name, cache_dir=str(cache_dir))
+    with atomic_path(out) as tmp:
+        bpy.ops.wm.save_as_mainfile(filepath=str(tmp), check_existing=False, copy=True)
+        backup = Path(str(tmp) + "1")  # Blender backs up the (empty) temp file it replaced
+        if backup.exists():
+            os.unlink(backup)
+    print(f"wrote {out}")
+    if args.preview:
+        render_preview(str(Path(args.preview).resolve()))
+        print(f"wrote {args.preview}")
+    return 0

@@ -1,0 +1,121 @@
+"""Build the rigged, animated reconstruction in the current Blender file.
+
+result folder -> core.io.result.load_result -> this module -> objects in a collection:
+one armature, the body, one object per garment component, the input camera.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+import bpy
+import numpy as np
+
+from . import armature, camera, materials, objects
+
+CLOTH_COLOR = (0.45, 0.3, 0.75, 1.0)
+BODY_COLOR = (0.85, 0.64, 0.5, 1.0)
+
+
+@dataclass
+class BuiltScene:
+    collection: object
+    armature: object
+    body: object
+    garments: list = field(default_factory=list)
+    camera: object = None
+
+
+def _flat_material(name: str, color) -> bpy.types.Material:
+    material = bpy.data.materials.get(name) or bpy.data.materials.new(name)
+    material.diffuse_color = color
+    if material.node_tree is None:  # Blender < 5.0
+        material.use_nodes = True
+    bsdf = next(n for n in material.node_tree.nodes if n.type == 'BSDF_PRINCIPLED')
+    bsdf.inputs["Base Color"].default_value = color
+    return material
+
+
+def garment_components(faces: np.ndarray) -> list[np.ndarray]:
+    """Face indices of each connected piece of the garment (e.g. shirt and shorts), largest
+    first."""
+    from ..core.geometry.regions import connected_components
+
+    count, labels = connected_components(faces)
+    pieces = [np.flatnonzero(labels == c) for c in range(count)]
+    return sorted(pieces, key=len, reverse=True)
+
+
+def _skinned_object(name, verts, faces, weights, detail, result, rig, collection,
+                    material, cache_dir):
+    obj = objects.mesh_object(name, verts, faces, collection)
+    objects.set_vertex_groups(obj, result.bone_names, weights)
+    armature.bind_to_armature(obj, rig)
+    materials.assign_material(obj, material)
+    if detail is not None:
+        from ..core.io.pc2 import write_pc2
+
+        path = os.path.join(cache_dir, f"{name}.pc2")
+        write_pc2(path, verts[None] + detail)
+        objects.add_mesh_cache(obj, path)
+    return obj
+
+
+def build_scene(result, name: str = "reconstruction", cache_dir: str | None = None,
+                with_camera: bool = True) -> BuiltScene:
+    """Objects for a `core.io.result.ResultFolder`. PC2 detail caches go to `cache_dir`
+    (default: the result folder). Frame k of the sequence is Blender frame k."""
+    scene = bpy.context.scene
+    cache_dir = cache_dir or str(result.path)
+    collection = objects.ensure_collection(name)
+    rig = armature.build_armature(f"{name}_armature", result.bone_names, result.parents,
+                                  result.rest_joints, collection)
+    armature.animate_armature(rig, result.bone_names, result.parents,
+                              result.bone_transforms, name=f"{name}_motion")
+    body = _skinned_object(f"{name}_body", result.body_verts, result.body_faces,
+                           result.body_weights, result.body_detail, result, rig, collection,
+                           _flat_material("d3human_body", BODY_COLOR), cache_dir)
+    built = BuiltScene(collection, rig, body)
+    cloth_material = _flat_material("d3human_cloth", CLOTH_COLOR)
+    for k, piece in enumerate(garment_components(result.cloth_faces)):
+        used, local = np.unique(result.cloth_faces[piece], return_inverse=True)
+        detail = None if result.cloth_detail is None else result.cloth_detail[:, used]
+        built.garments.append(_skinned_object(
+            f"{name}_garment_{k}", result.cloth_verts[used], local.reshape(-1, 3),
+            result.cloth_weights[used], detail, result, rig, collection, cloth_material,
+            cache_dir))
+    scene.frame_start, scene.frame_end = 0, result.frames - 1
+    scene.render.fps = max(1, int(round(result.fps)))
+    scene.render.fps_base = scene.render.fps / result.fps
+    if with_camera and result.K is not None:
+        built.camera = _camera(result, name, collection)
+    return built
+
+
+def _camera(result, name, collection):
+    import torch
+
+    from ..core.render.camera import Camera, to_blender
+
+    static = np.allclose(result.K, result.K[:1]) and \
+        np.allclose(result.world_to_camera, result.world_to_camera[:1])
+    count = 1 if static else len(result.K)
+    params = [to_blender(Camera(torch.from_numpy(result.K[i]),
+                                torch.from_numpy(result.world_to_camera[i]),
+                                result.width, result.height)) for i in range(count)]
+    cam = camera.camera_object(f"{name}_camera", params, collection)
+    if result.media is not None and result.media.is_file():
+        camera.set_background(cam, str(result.media), result.frames)
+    return cam
+
+
+def render_preview(path: str, frame: int = 0) -> None:
+    """A Workbench still of the scene camera's view (works headless)."""
+    scene = bpy.context.scene
+    scene.frame_set(frame)
+    scene.render.engine = 'BLENDER_WORKBENCH'
+    scene.display.shading.color_type = 'MATERIAL'
+    scene.render.image_settings.file_format = 'PNG'
+    scene.render.filepath = path
+    bpy.ops.render.render(write_still=True)

@@ -1,0 +1,114 @@
+"""The scene built from a result folder made of synthetic ground truth reproduces it."""
+
+import json
+import shutil
+
+import bpy
+import numpy as np
+import pytest
+
+from d3human_addon import cli
+from d3human_addon.core.io.atomic import save_npz
+from d3human_addon.core.io.ply import read_mesh, write_ply
+from d3human_addon.core.io.result import load_result
+from d3human_addon.scene import objects
+from d3human_addon.scene.build import build_scene
+
+FRAMES = 3
+
+
+@pytest.fixture(scope="module")
+def gt_result(tmp_path_factory):
+    """A result folder holding the exact ground truth of a tiny synthetic sequence."""
+    import torch
+
+    from d3human_addon.core.body import load_body_model, load_motion
+
+    root = tmp_path_factory.mktemp("build")
+    seq, result = root / "seq", root / "result"
+    assert cli.main(["synth", str(seq), "--frames", str(FRAMES), "--resolution", "64"]) == 0
+    gt = seq / "ground_truth"
+    (result / "template").mkdir(parents=True)
+    shutil.copy(gt / "canonical_cloth.ply", result / "template" / "cloth.ply")
+    shutil.copy(gt / "canonical_body.ply", result / "template" / "body.ply")
+    shutil.copy(gt / "motion.npz", result / "motion.npz")
+    shutil.copytree(gt / "frames", result / "frames")
+    motion = load_motion(gt / "motion.npz")
+    body = load_body_model("anny")
+    shape = body.params_from_motion(motion, "motion.npz")["shape"]
+    with torch.no_grad():
+        _, joints = body.canonical(shape)
+    save_npz(result / "skin.npz", bone_names=np.asarray(body.bone_names, np.str_),
+             parents=body.parents.numpy().astype(np.int32), rest_joints=joints.numpy(),
+             cloth_weights=np.load(gt / "cloth_skin.npz")["weights"],
+             body_weights=body.skinning_weights().numpy())
+    offsets = np.random.default_rng(0).normal(scale=0.003, size=(FRAMES, len(
+        read_mesh(gt / "canonical_body.ply")[0]), 3))
+    save_npz(result / "detail.npz", body_offsets=offsets.astype(np.float32))
+    (result / "result.json").write_text(json.dumps({"format": "d3human-result",
+                                                    "sequence": str(seq)}))
+    return load_result(result)
+
+
+def lbs(points, weights, T):
+    blended = np.einsum("pj,jrc->prc", weights, T)
+    return np.einsum("prc,pc->pr", blended[:, :3, :3], points) + blended[:, :3, 3]
+
+
+def world_verts(obj):
+    from tests.blender.test_scene_rig import evaluated_world_verts
+
+    return evaluated_world_verts(obj)
+
+
+def test_built_scene_matches_the_result_folder(clean_scene, gt_result, tmp_path):
+    built = build_scene(gt_result, name="gt", cache_dir=str(tmp_path))
+    result = gt_result
+    scene = clean_scene
+    assert (scene.frame_start, scene.frame_end) == (0, FRAMES - 1)
+    assert len(built.body.data.vertices) == len(result.body_verts)
+    assert sum(len(g.data.vertices) for g in built.garments) == len(result.cloth_verts)
+    assert len(built.garments) == 2  # shirt and shorts are separate pieces
+    assert [m.type for m in built.body.modifiers] == ['MESH_CACHE', 'ARMATURE']
+    assert all([m.type for m in g.modifiers] == ['ARMATURE'] for g in built.garments)
+    assert all(g.parent == built.armature for g in [built.body, *built.garments])
+
+    weights = objects.read_vertex_groups(built.body, result.bone_names)
+    pruned = np.where(result.body_weights >= 1e-3, result.body_weights, 0)
+    assert np.abs(weights - pruned).max() < 1e-4
+
+    channelbag = built.armature.animation_data.action.layers[0].strips[0].channelbag(
+        built.armature.animation_data.action_slot)
+    assert all(len(c.keyframe_points) == FRAMES for c in channelbag.fcurves)
+    assert len(channelbag.fcurves) >= 7 * len(result.bone_names)
+
+    gt_frames = result.path / "frames"
+    for frame in range(FRAMES):
+        scene.frame_set(frame)
+        gt_body, _ = read_mesh(gt_frames / f"body_{frame:06d}.ply")
+        expected = lbs(result.body_verts + result.body_detail[frame], result.body_weights,
+                       result.bone_transforms[frame])
+        # The detail-free ground truth confirms the motion, the LBS twin the detail cache.
+        assert np.abs(lbs(result.body_verts, result.body_weights,
+                          result.bone_transforms[frame]) - gt_body).max() < 1e-3
+        assert np.abs(world_verts(built.body) - expected).max() < 1e-3, frame
+        posed_cloth = np.concatenate([world_verts(g) for g in built.garments])
+        gt_cloth, _ = read_mesh(gt_frames / f"cloth_{frame:06d}.ply")
+        # Ground-truth cloth was pushed out of the body where skinning let it sink in;
+        # nearly every vertex is still exactly skinned.
+        from scipy.spatial import cKDTree
+
+        distance, _ = cKDTree(gt_cloth).query(posed_cloth)
+        assert np.mean(distance < 1e-3) > 0.95, frame
+
+    assert built.camera is not None and scene.camera == built.camera
+    assert scene.render.resolution_x == result.width
+
+
+def test_build_blend_command_writes_a_blend_and_preview(gt_result, tmp_path):
+    out, preview = tmp_path / "scene.blend", tmp_path / "preview.png"
+    assert cli.main(["build-blend", str(gt_result.path), "--out", str(out), "--preview",
+                     str(preview)]) == 0
+    assert out.stat().st_size > 100_000 and preview.stat().st_size > 1000
+    assert not list(tmp_path.glob(".*"))  # no temporary file left behind
+    assert (tmp_path / "scene_cache" / "reconstruction_body.pc2").exists()
