@@ -119,7 +119,8 @@ class D3HUMAN_PT_result(_ReconstructPanel, bpy.types.Panel):
     def draw(self, context):
         layout = self.layout
         layout.prop(context.scene.d3human, "result_dir")
-        draw_not_built(layout, ["rigged scene from a result folder"])
+        layout.operator("d3human.build_scene", icon='OUTLINER_OB_ARMATURE')
+        layout.operator("d3human.export", icon='EXPORT')
 
 
 class D3HUMAN_PT_cloth_swap(_ReconstructPanel, bpy.types.Panel):
@@ -129,8 +130,10 @@ class D3HUMAN_PT_cloth_swap(_ReconstructPanel, bpy.types.Panel):
     bl_options = {'DEFAULT_CLOSED'}
 
     def draw(self, context):
-        draw_not_built(self.layout, ["cloth simulation set-up", "garment swap",
-                                     "apply motion", "export (.glb, .fbx, Alembic)"])
+        layout = self.layout
+        layout.operator("d3human.prepare_cloth", icon='MOD_CLOTH')
+        draw_not_built(layout, ["garment swap", "apply motion (another reconstruction, "
+                                "motion.npz, BVH)"])
 
 
 CLASSES = (D3HUMAN_PT_main, D3HUMAN_PT_input, D3HUMAN_PT_reconstruct, D3HUMAN_PT_result,

@@ -18,6 +18,22 @@ CLOTH_COLOR = (0.45, 0.3, 0.75, 1.0)
 BODY_COLOR = (0.85, 0.64, 0.5, 1.0)
 
 
+ROLE = "d3human_role"  # custom property telling operators what an object is
+
+
+def reconstruction_parts(collection) -> dict:
+    """{"armature": obj, "body": obj, "garments": [obj, ...], "camera": obj | None} of a
+    collection made by `build_scene` (found by the role property, so renaming is safe)."""
+    parts = {"armature": None, "body": None, "garments": [], "camera": None}
+    for obj in collection.all_objects:
+        role = obj.get(ROLE)
+        if role == "garment":
+            parts["garments"].append(obj)
+        elif role in parts:
+            parts[role] = obj
+    return parts
+
+
 @dataclass
 class BuiltScene:
     collection: object
@@ -77,6 +93,7 @@ def build_scene(result, name: str = "reconstruction", cache_dir: str | None = No
                            result.body_weights, result.body_detail, result, rig, collection,
                            _flat_material("d3human_body", BODY_COLOR), cache_dir)
     built = BuiltScene(collection, rig, body)
+    rig[ROLE], body[ROLE] = "armature", "body"
     cloth_material = _flat_material("d3human_cloth", CLOTH_COLOR)
     for k, piece in enumerate(garment_components(result.cloth_faces)):
         used, local = np.unique(result.cloth_faces[piece], return_inverse=True)
@@ -85,11 +102,13 @@ def build_scene(result, name: str = "reconstruction", cache_dir: str | None = No
             f"{name}_garment_{k}", result.cloth_verts[used], local.reshape(-1, 3),
             result.cloth_weights[used], detail, result, rig, collection, cloth_material,
             cache_dir))
+        built.garments[-1][ROLE] = "garment"
     scene.frame_start, scene.frame_end = 0, result.frames - 1
     scene.render.fps = max(1, int(round(result.fps)))
     scene.render.fps_base = scene.render.fps / result.fps
     if with_camera and result.K is not None:
         built.camera = _camera(result, name, collection)
+        built.camera[ROLE] = "camera"
     return built
 
 

@@ -144,7 +144,7 @@ def _material(spec, name: str):
 
 
 def _build_scene(spec):
-    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
     scene = bpy.context.scene
     collection = scene_objects.ensure_collection("D3HumanSynth")
     meshes = []
@@ -261,5 +261,5 @@ def render_sequence(spec, out_dir: str | os.PathLike, progress=None) -> dict:
         leftover.unlink()
     scratch.rmdir()
     timings["seconds_per_frame"] = (time.perf_counter() - start) / max(spec.frame_count, 1)
-    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
     return timings

@@ -112,3 +112,18 @@ def test_build_blend_command_writes_a_blend_and_preview(gt_result, tmp_path):
     assert out.stat().st_size > 100_000 and preview.stat().st_size > 1000
     assert not list(tmp_path.glob(".*"))  # no temporary file left behind
     assert (tmp_path / "scene_cache" / "reconstruction_body.pc2").exists()
+
+
+def test_operators_build_prepare_cloth_and_export(addon_module, clean_scene, gt_result,
+                                                  tmp_path):
+    settings = bpy.context.scene.d3human
+    settings.result_dir = str(gt_result.path)
+    assert bpy.ops.d3human.build_scene() == {'FINISHED'}
+    assert bpy.ops.d3human.prepare_cloth(preset="tshirt") == {'FINISHED'}
+    garments = [o for o in bpy.data.objects if o.get("d3human_role") == "garment"]
+    assert garments and all(g.modifiers[-1].type == 'CLOTH' for g in garments)
+    body = next(o for o in bpy.data.objects if o.get("d3human_role") == "body")
+    assert body.modifiers[-1].type == 'COLLISION'
+    assert bpy.ops.d3human.export(filepath=str(tmp_path / "avatar.glb"),
+                                  format="GLB") == {'FINISHED'}
+    assert (tmp_path / "avatar.glb").stat().st_size > 100_000

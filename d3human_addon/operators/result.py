@@ -1,0 +1,126 @@
+"""Result and Cloth & Swap: build the scene, prepare cloth, export."""
+
+from __future__ import annotations
+
+import bpy
+from bpy.props import EnumProperty, FloatProperty, StringProperty
+from bpy_extras.io_utils import ExportHelper
+
+from .base import HardenedOperator
+
+
+def active_reconstruction(context):
+    """The parts of the reconstruction holding the active object (or the scene's only one)."""
+    from ..scene.build import ROLE, reconstruction_parts
+
+    obj = context.active_object
+    candidates = [c for c in bpy.data.collections
+                  if any(o.get(ROLE) == "armature" for o in c.objects)]
+    if obj is not None:
+        owned = [c for c in candidates if obj.name in c.all_objects]
+        candidates = owned or candidates
+    return reconstruction_parts(candidates[0]) if len(candidates) == 1 else None
+
+
+class _NeedsReconstruction(HardenedOperator):
+    @classmethod
+    def poll(cls, context):
+        if active_reconstruction(context) is None:
+            cls.poll_message_set("Select an object of a built reconstruction")
+            return False
+        return True
+
+
+class D3HUMAN_OT_build_scene(HardenedOperator):
+    """Build the rigged, animated body and garments of the result folder in this scene"""
+
+    bl_idname = "d3human.build_scene"
+    bl_label = "Build Scene"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        if not context.scene.d3human.result_dir:
+            cls.poll_message_set("Set the result folder first")
+            return False
+        return True
+
+    def run(self, context):
+        import os
+
+        from ..core.io.result import load_result
+        from ..scene.build import build_scene
+
+        path = bpy.path.abspath(context.scene.d3human.result_dir)
+        result = load_result(path)
+        name = os.path.basename(os.path.normpath(path)) or "reconstruction"
+        built = build_scene(result, name=name)
+        context.view_layer.objects.active = built.body
+        self.report({'INFO'}, f"Built '{built.collection.name}': body, "
+                              f"{len(built.garments)} garment piece(s), {result.frames} frames")
+        return {'FINISHED'}
+
+
+class D3HUMAN_OT_prepare_cloth(_NeedsReconstruction):
+    """Simulate the garments as cloth (pinned where they hug the body) with the body as a
+    collider"""
+
+    bl_idname = "d3human.prepare_cloth"
+    bl_label = "Prepare Cloth Simulation"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    preset: EnumProperty(name="Garment", items=[
+        ("tshirt", "T-shirt", ""), ("longsleeve", "Long Sleeve", ""), ("pants", "Pants", ""),
+        ("shorts", "Shorts", ""), ("dress", "Dress / Skirt", "")], default="tshirt")
+    tight: FloatProperty(name="Pinned Within", description="Garment vertices this close to "
+                         "the body follow the skeleton exactly", default=0.01, min=0.0,
+                         max=0.2, unit='LENGTH')
+    loose: FloatProperty(name="Free Beyond", description="Garment vertices this far from the "
+                         "body are fully simulated", default=0.04, min=0.001, max=0.5,
+                         unit='LENGTH')
+
+    def run(self, context):
+        from ..scene.cloth import prepare_cloth
+
+        parts = active_reconstruction(context)
+        for garment in parts["garments"]:
+            prepare_cloth(garment, parts["body"], preset=self.preset, tight=self.tight,
+                          loose=max(self.loose, self.tight + 1e-3))
+        return {'FINISHED'}
+
+
+class D3HUMAN_OT_export(_NeedsReconstruction, ExportHelper):
+    """Export the rigged, animated avatar (glTF binary or FBX), or the baked garments
+    (Alembic)"""
+
+    bl_idname = "d3human.export"
+    bl_label = "Export Avatar"
+
+    format: EnumProperty(name="Format", items=[
+        ("GLB", "glTF Binary (.glb)", "Rig, animation and textures in one file"),
+        ("FBX", "FBX (.fbx)", "Rig and animation, textures embedded"),
+        ("ABC", "Alembic (.abc)", "Baked per-frame geometry, e.g. after a cloth simulation")],
+        default="GLB")
+    filename_ext = ""
+    filter_glob: StringProperty(default="*.glb;*.fbx;*.abc", options={'HIDDEN'})
+
+    def run(self, context):
+        import os
+
+        from ..scene import export
+
+        parts = active_reconstruction(context)
+        meshes = [parts["body"], *parts["garments"]]
+        path = os.path.splitext(bpy.path.abspath(self.filepath))[0] + "." + self.format.lower()
+        if self.format == "GLB":
+            export.export_glb(path, [parts["armature"], *meshes])
+        elif self.format == "FBX":
+            export.export_fbx(path, [parts["armature"], *meshes])
+        else:
+            scene = context.scene
+            export.export_alembic(path, meshes, scene.frame_start, scene.frame_end)
+        self.report({'INFO'}, f"Exported {path}")
+        return {'FINISHED'}
+
+
+CLASSES = (D3HUMAN_OT_build_scene, D3HUMAN_OT_prepare_cloth, D3HUMAN_OT_export)
