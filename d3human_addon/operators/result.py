@@ -123,4 +123,42 @@ class D3HUMAN_OT_export(_NeedsReconstruction, ExportHelper):
         return {'FINISHED'}
 
 
-CLASSES = (D3HUMAN_OT_build_scene, D3HUMAN_OT_prepare_cloth, D3HUMAN_OT_export)
+class D3HUMAN_OT_swap_garment(_NeedsReconstruction):
+    """Dress the selected reconstruction in the garment of another result folder (same
+    body model): fitted to this body, free of collisions, skinned to this armature"""
+
+    bl_idname = "d3human.swap_garment"
+    bl_label = "Swap Garment"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    source: StringProperty(name="Garment From", subtype='DIR_PATH',
+                           description="Result folder whose garment to take")
+    hide_own: bpy.props.BoolProperty(name="Hide Own Garment", default=True)
+
+    def invoke(self, context, event):
+        return context.window_manager.invoke_props_dialog(self)
+
+    def run(self, context):
+        import os
+
+        from ..core.body.garment_swap import swap_between_results
+        from ..core.io.result import load_result
+        from ..scene.build import RESULT_PATH, add_swapped_garment
+
+        parts = active_reconstruction(context)
+        collection = parts["armature"].users_collection[0]
+        source = load_result(bpy.path.abspath(self.source))
+        target = load_result(collection[RESULT_PATH])
+        swapped = swap_between_results(source, target)
+        name = f"{collection.name}_garment_from_{os.path.basename(os.path.normpath(self.source))}"
+        obj = add_swapped_garment(collection, swapped, target, name)
+        if self.hide_own:
+            for garment in parts["garments"]:
+                garment.hide_set(True)
+                garment.hide_render = True
+        context.view_layer.objects.active = obj
+        return {'FINISHED'}
+
+
+CLASSES = (D3HUMAN_OT_build_scene, D3HUMAN_OT_prepare_cloth, D3HUMAN_OT_export,
+           D3HUMAN_OT_swap_garment)

@@ -132,8 +132,8 @@ class D3HUMAN_PT_cloth_swap(_ReconstructPanel, bpy.types.Panel):
     def draw(self, context):
         layout = self.layout
         layout.operator("d3human.prepare_cloth", icon='MOD_CLOTH')
-        draw_not_built(layout, ["garment swap", "apply motion (another reconstruction, "
-                                "motion.npz, BVH)"])
+        layout.operator("d3human.swap_garment", icon='MOD_CLOTH')
+        draw_not_built(layout, ["apply motion (another reconstruction, motion.npz, BVH)"])
 
 
 CLASSES = (D3HUMAN_PT_main, D3HUMAN_PT_input, D3HUMAN_PT_reconstruct, D3HUMAN_PT_result,

@@ -19,6 +19,7 @@ BODY_COLOR = (0.85, 0.64, 0.5, 1.0)
 
 
 ROLE = "d3human_role"  # custom property telling operators what an object is
+RESULT_PATH = "d3human_result"  # custom property of the collection: its result folder
 
 
 def reconstruction_parts(collection) -> dict:
@@ -78,6 +79,18 @@ def _skinned_object(name, verts, faces, weights, detail, result, rig, collection
     return obj
 
 
+def add_swapped_garment(collection, swapped, result_b, name: str):
+    """A garment (a `core.body.garment_swap.SwappedGarment`) bound to the armature of the
+    reconstruction in `collection`; it animates with it and can be simulated."""
+    parts = reconstruction_parts(collection)
+    obj = objects.mesh_object(name, swapped.verts, swapped.faces, collection)
+    objects.set_vertex_groups(obj, result_b.bone_names, swapped.weights)
+    armature.bind_to_armature(obj, parts["armature"])
+    materials.assign_material(obj, _flat_material("d3human_cloth", CLOTH_COLOR))
+    obj[ROLE] = "garment"
+    return obj
+
+
 def build_scene(result, name: str = "reconstruction", cache_dir: str | None = None,
                 with_camera: bool = True) -> BuiltScene:
     """Objects for a `core.io.result.ResultFolder`. PC2 detail caches go to `cache_dir`
@@ -94,6 +107,7 @@ def build_scene(result, name: str = "reconstruction", cache_dir: str | None = No
                            _flat_material("d3human_body", BODY_COLOR), cache_dir)
     built = BuiltScene(collection, rig, body)
     rig[ROLE], body[ROLE] = "armature", "body"
+    collection[RESULT_PATH] = str(result.path)
     cloth_material = _flat_material("d3human_cloth", CLOTH_COLOR)
     for k, piece in enumerate(garment_components(result.cloth_faces)):
         used, local = np.unique(result.cloth_faces[piece], return_inverse=True)

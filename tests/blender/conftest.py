@@ -47,3 +47,40 @@ def clean_scene():
     for child in list(bpy.data.collections):
         bpy.data.collections.remove(child)
     yield bpy.context.scene
+
+
+def make_gt_result(root, frames: int, phenotype: str | None = None):
+    """A result folder holding the exact ground truth of a tiny synthetic sequence
+    (templates, weights, motion, posed frames), as `core.io.result.ResultFolder`."""
+    import json
+    import shutil
+
+    import numpy as np
+    import torch
+
+    from d3human_addon import cli
+    from d3human_addon.core.body import load_body_model, load_motion
+    from d3human_addon.core.io.atomic import save_npz
+    from d3human_addon.core.io.result import load_result
+
+    seq, result = root / "seq", root / "result"
+    extra = ["--phenotype", phenotype] if phenotype else []
+    assert cli.main(["synth", str(seq), "--frames", str(frames), "--resolution", "64",
+                     *extra]) == 0
+    gt = seq / "ground_truth"
+    (result / "template").mkdir(parents=True)
+    shutil.copy(gt / "canonical_cloth.ply", result / "template" / "cloth.ply")
+    shutil.copy(gt / "canonical_body.ply", result / "template" / "body.ply")
+    shutil.copy(gt / "motion.npz", result / "motion.npz")
+    shutil.copytree(gt / "frames", result / "frames")
+    body = load_body_model("anny")
+    shape = body.params_from_motion(load_motion(gt / "motion.npz"), "motion.npz")["shape"]
+    with torch.no_grad():
+        _, joints = body.canonical(shape)
+    save_npz(result / "skin.npz", bone_names=np.asarray(body.bone_names, np.str_),
+             parents=body.parents.numpy().astype(np.int32), rest_joints=joints.numpy(),
+             cloth_weights=np.load(gt / "cloth_skin.npz")["weights"],
+             body_weights=body.skinning_weights().numpy())
+    (result / "result.json").write_text(json.dumps({"format": "d3human-result",
+                                                    "sequence": str(seq)}))
+    return load_result(result)

@@ -1,53 +1,27 @@
 """The scene built from a result folder made of synthetic ground truth reproduces it."""
 
-import json
-import shutil
-
 import bpy
 import numpy as np
 import pytest
 
 from d3human_addon import cli
 from d3human_addon.core.io.atomic import save_npz
-from d3human_addon.core.io.ply import read_mesh, write_ply
+from d3human_addon.core.io.ply import read_mesh
 from d3human_addon.core.io.result import load_result
 from d3human_addon.scene import objects
 from d3human_addon.scene.build import build_scene
+from tests.blender.conftest import make_gt_result
 
 FRAMES = 3
 
 
 @pytest.fixture(scope="module")
 def gt_result(tmp_path_factory):
-    """A result folder holding the exact ground truth of a tiny synthetic sequence."""
-    import torch
-
-    from d3human_addon.core.body import load_body_model, load_motion
-
-    root = tmp_path_factory.mktemp("build")
-    seq, result = root / "seq", root / "result"
-    assert cli.main(["synth", str(seq), "--frames", str(FRAMES), "--resolution", "64"]) == 0
-    gt = seq / "ground_truth"
-    (result / "template").mkdir(parents=True)
-    shutil.copy(gt / "canonical_cloth.ply", result / "template" / "cloth.ply")
-    shutil.copy(gt / "canonical_body.ply", result / "template" / "body.ply")
-    shutil.copy(gt / "motion.npz", result / "motion.npz")
-    shutil.copytree(gt / "frames", result / "frames")
-    motion = load_motion(gt / "motion.npz")
-    body = load_body_model("anny")
-    shape = body.params_from_motion(motion, "motion.npz")["shape"]
-    with torch.no_grad():
-        _, joints = body.canonical(shape)
-    save_npz(result / "skin.npz", bone_names=np.asarray(body.bone_names, np.str_),
-             parents=body.parents.numpy().astype(np.int32), rest_joints=joints.numpy(),
-             cloth_weights=np.load(gt / "cloth_skin.npz")["weights"],
-             body_weights=body.skinning_weights().numpy())
-    offsets = np.random.default_rng(0).normal(scale=0.003, size=(FRAMES, len(
-        read_mesh(gt / "canonical_body.ply")[0]), 3))
-    save_npz(result / "detail.npz", body_offsets=offsets.astype(np.float32))
-    (result / "result.json").write_text(json.dumps({"format": "d3human-result",
-                                                    "sequence": str(seq)}))
-    return load_result(result)
+    result = make_gt_result(tmp_path_factory.mktemp("build"), FRAMES)
+    rng = np.random.default_rng(0)
+    offsets = rng.normal(scale=0.003, size=(FRAMES, len(result.body_verts), 3))
+    save_npz(result.path / "detail.npz", body_offsets=offsets.astype(np.float32))
+    return load_result(result.path)
 
 
 def lbs(points, weights, T):

@@ -28,6 +28,7 @@ class ResultFolder:
     bone_names (J,); parents (J,) int, -1 for the root; rest_joints (J, 3);
     cloth_weights (Vc, J) / body_weights (Vb, J), rows summing to 1;
     bone_transforms (N, J, 4, 4) canonical -> posed world, float64;
+    body_model: its name; shape (S,) its shape parameters (from motion.npz);
     cloth_detail (N, Vc, 3) / body_detail (N, Vb, 3): canonical offsets, or None;
     K (N, 3, 3) / world_to_camera (N, 4, 4) and width, height: the input camera, or None
     when the sequence folder is not available; media: the input video or first image.
@@ -44,6 +45,8 @@ class ResultFolder:
     cloth_weights: np.ndarray
     body_weights: np.ndarray
     bone_transforms: np.ndarray
+    body_model: str
+    shape: np.ndarray
     cloth_detail: np.ndarray | None
     body_detail: np.ndarray | None
     fps: float
@@ -59,7 +62,8 @@ class ResultFolder:
         return len(self.bone_transforms)
 
 
-def _bone_transforms(motion_path: Path) -> np.ndarray:
+def _posed_motion(motion_path: Path) -> tuple[np.ndarray, str, np.ndarray]:
+    """Bone transforms (N, J, 4, 4) float64, body-model name and shape of a motion.npz."""
     import torch
 
     from ..body import load_body_model, load_motion
@@ -69,7 +73,8 @@ def _bone_transforms(motion_path: Path) -> np.ndarray:
     params = body.params_from_motion(motion, str(motion_path))
     with torch.no_grad():
         out = body.forward(**params)
-    return out.bone_transforms.double().cpu().numpy()
+    return (out.bone_transforms.double().cpu().numpy(), body.name,
+            params["shape"].detach().cpu().numpy())
 
 
 def _sequence_of(path: Path, info: dict) -> Path | None:
@@ -99,7 +104,7 @@ def load_result(path: str | os.PathLike) -> ResultFolder:
             raise InputError(f"{path / 'skin.npz'}: missing '{key}'")
     if len(skin["cloth_weights"]) != len(cloth_v) or len(skin["body_weights"]) != len(body_v):
         raise InputError(f"{path / 'skin.npz'}: weights do not match the template meshes")
-    transforms = _bone_transforms(path / "motion.npz")
+    transforms, body_model, shape = _posed_motion(path / "motion.npz")
     detail = load_npz(path / "detail.npz") if (path / "detail.npz").is_file() else {}
     seq = _sequence_of(path, info)
     K = w2c = media = None
@@ -121,6 +126,6 @@ def load_result(path: str | os.PathLike) -> ResultFolder:
         rest_joints=np.asarray(skin["rest_joints"], np.float64),
         cloth_weights=np.asarray(skin["cloth_weights"], np.float64),
         body_weights=np.asarray(skin["body_weights"], np.float64),
-        bone_transforms=transforms, cloth_detail=detail.get("cloth_offsets"),
+        bone_transforms=transforms, body_model=body_model, shape=shape, cloth_detail=detail.get("cloth_offsets"),
         body_detail=detail.get("body_offsets"), fps=fps, sequence=seq, K=K,
         world_to_camera=w2c, width=width, height=height, media=media)
