@@ -160,5 +160,33 @@ class D3HUMAN_OT_swap_garment(_NeedsReconstruction):
         return {'FINISHED'}
 
 
+class D3HUMAN_OT_apply_motion(_NeedsReconstruction):
+    """Animate the selected reconstruction with another motion: a BVH file, a motion.npz
+    or another result folder (bone map in core/body/retarget.py)"""
+
+    bl_idname = "d3human.apply_motion"
+    bl_label = "Apply Motion"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    filepath: StringProperty(name="Motion", subtype='FILE_PATH',
+                             description=".bvh, motion.npz, or a result folder")
+    filter_glob: StringProperty(default="*.bvh;*.npz", options={'HIDDEN'})
+
+    def invoke(self, context, event):
+        context.window_manager.fileselect_add(self)
+        return {'RUNNING_MODAL'}
+
+    def run(self, context):
+        from ..core.io.result import load_result
+        from ..scene.build import RESULT_PATH
+        from ..scene.motion import apply_motion
+
+        parts = active_reconstruction(context)
+        result = load_result(parts["armature"].users_collection[0][RESULT_PATH])
+        frames = apply_motion(parts, result, bpy.path.abspath(self.filepath))
+        self.report({'INFO'}, f"Applied {frames} frames of motion")
+        return {'FINISHED'}
+
+
 CLASSES = (D3HUMAN_OT_build_scene, D3HUMAN_OT_prepare_cloth, D3HUMAN_OT_export,
-           D3HUMAN_OT_swap_garment)
+           D3HUMAN_OT_swap_garment, D3HUMAN_OT_apply_motion)

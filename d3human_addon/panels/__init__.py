@@ -18,13 +18,6 @@ def draw_dependency_notice(layout) -> bool:
     return True
 
 
-def draw_not_built(layout, features: list[str]) -> None:
-    col = layout.column(align=True)
-    col.label(text="Not built yet in this version:", icon='INFO')
-    for feature in features:
-        col.label(text="  " + feature)
-
-
 class _ReconstructPanel:
     bl_space_type = 'VIEW_3D'
     bl_region_type = 'UI'
@@ -133,7 +126,7 @@ class D3HUMAN_PT_cloth_swap(_ReconstructPanel, bpy.types.Panel):
         layout = self.layout
         layout.operator("d3human.prepare_cloth", icon='MOD_CLOTH')
         layout.operator("d3human.swap_garment", icon='MOD_CLOTH')
-        draw_not_built(layout, ["apply motion (another reconstruction, motion.npz, BVH)"])
+        layout.operator("d3human.apply_motion", icon='ARMATURE_DATA')
 
 
 CLASSES = (D3HUMAN_PT_main, D3HUMAN_PT_input, D3HUMAN_PT_reconstruct, D3HUMAN_PT_result,

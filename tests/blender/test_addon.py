@@ -7,7 +7,7 @@ PANELS = ["D3HUMAN_PT_main", "D3HUMAN_PT_input", "D3HUMAN_PT_reconstruct",
           "D3HUMAN_PT_result", "D3HUMAN_PT_cloth_swap"]
 OPERATORS = ["install_dependencies", "check_environment", "validate_sequence", "import_video",
              "import_part", "reconstruct", "cancel_reconstruction", "build_scene",
-             "prepare_cloth", "export", "swap_garment"]
+             "prepare_cloth", "export", "swap_garment", "apply_motion"]
 
 
 def operator_exists(name: str) -> bool:

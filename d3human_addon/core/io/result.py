@@ -62,8 +62,10 @@ class ResultFolder:
         return len(self.bone_transforms)
 
 
-def _posed_motion(motion_path: Path) -> tuple[np.ndarray, str, np.ndarray]:
-    """Bone transforms (N, J, 4, 4) float64, body-model name and shape of a motion.npz."""
+def posed_motion(motion_path: str | os.PathLike, shape: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, str, np.ndarray]:
+    """Bone transforms (N, J, 4, 4) float64, body-model name and shape of a motion.npz;
+    with `shape`, the same poses applied to another person of that body model."""
     import torch
 
     from ..body import load_body_model, load_motion
@@ -71,6 +73,8 @@ def _posed_motion(motion_path: Path) -> tuple[np.ndarray, str, np.ndarray]:
     motion = load_motion(motion_path)
     body = load_body_model(str(motion["body_model"]))
     params = body.params_from_motion(motion, str(motion_path))
+    if shape is not None:
+        params["shape"] = torch.as_tensor(shape, dtype=params["shape"].dtype)
     with torch.no_grad():
         out = body.forward(**params)
     return (out.bone_transforms.double().cpu().numpy(), body.name,
@@ -104,7 +108,7 @@ def load_result(path: str | os.PathLike) -> ResultFolder:
             raise InputError(f"{path / 'skin.npz'}: missing '{key}'")
     if len(skin["cloth_weights"]) != len(cloth_v) or len(skin["body_weights"]) != len(body_v):
         raise InputError(f"{path / 'skin.npz'}: weights do not match the template meshes")
-    transforms, body_model, shape = _posed_motion(path / "motion.npz")
+    transforms, body_model, shape = posed_motion(path / "motion.npz")
     detail = load_npz(path / "detail.npz") if (path / "detail.npz").is_file() else {}
     seq = _sequence_of(path, info)
     K = w2c = media = None
