@@ -65,11 +65,13 @@ def garment_components(faces: np.ndarray) -> list[np.ndarray]:
 
 
 def _skinned_object(name, verts, faces, weights, detail, result, rig, collection,
-                    material, cache_dir):
+                    material, cache_dir, loop_uvs=None):
     obj = objects.mesh_object(name, verts, faces, collection)
     objects.set_vertex_groups(obj, result.bone_names, weights)
     armature.bind_to_armature(obj, rig)
     materials.assign_material(obj, material)
+    if loop_uvs is not None:
+        materials.set_uvs(obj, loop_uvs)
     if detail is not None:
         from ..core.io.pc2 import write_pc2
 
@@ -91,12 +93,39 @@ def add_swapped_garment(collection, swapped, result_b, name: str):
     return obj
 
 
+def _materials(result, name: str, cache_dir: str, texture_size: int):
+    """(body material, cloth material, body loop UVs, cloth loop UVs): image textures baked
+    from the input frames when the sequence is available, flat colours otherwise."""
+    from ..core.render.texture import bake_result_textures
+
+    baked = bake_result_textures(result, texture_size) if texture_size else {}
+    out = []
+    for part, color in (("body", BODY_COLOR), ("cloth", CLOTH_COLOR)):
+        if part not in baked:
+            out.append((_flat_material(f"d3human_{part}", color), None))
+            continue
+        import cv2
+
+        from ..core.io.atomic import write_bytes
+
+        path = os.path.join(cache_dir, f"{name}_{part}_albedo.png")
+        _, png = cv2.imencode(".png", cv2.cvtColor(baked[part].image, cv2.COLOR_RGB2BGR))
+        write_bytes(path, png.tobytes())
+        out.append((materials.image_material(f"{name}_{part}", path),
+                    baked[part].loop_uvs))
+    (body_material, body_uvs), (cloth_material, cloth_uvs) = out
+    return body_material, cloth_material, body_uvs, cloth_uvs
+
+
 def build_scene(result, name: str = "reconstruction", cache_dir: str | None = None,
-                with_camera: bool = True) -> BuiltScene:
-    """Objects for a `core.io.result.ResultFolder`. PC2 detail caches go to `cache_dir`
-    (default: the result folder). Frame k of the sequence is Blender frame k."""
+                with_camera: bool = True, texture_size: int = 1024) -> BuiltScene:
+    """Objects for a `core.io.result.ResultFolder`. PC2 detail caches and baked textures
+    go to `cache_dir` (default: the result folder). Frame k of the sequence is Blender
+    frame k. `texture_size` 0 skips texture baking."""
     scene = bpy.context.scene
     cache_dir = cache_dir or str(result.path)
+    body_material, cloth_material, body_uvs, cloth_uvs = _materials(
+        result, name, cache_dir, texture_size)
     collection = objects.ensure_collection(name)
     rig = armature.build_armature(f"{name}_armature", result.bone_names, result.parents,
                                   result.rest_joints, collection)
@@ -104,18 +133,19 @@ def build_scene(result, name: str = "reconstruction", cache_dir: str | None = No
                               result.bone_transforms, name=f"{name}_motion")
     body = _skinned_object(f"{name}_body", result.body_verts, result.body_faces,
                            result.body_weights, result.body_detail, result, rig, collection,
-                           _flat_material("d3human_body", BODY_COLOR), cache_dir)
+                           body_material, cache_dir, body_uvs)
     built = BuiltScene(collection, rig, body)
     rig[ROLE], body[ROLE] = "armature", "body"
     collection[RESULT_PATH] = str(result.path)
-    cloth_material = _flat_material("d3human_cloth", CLOTH_COLOR)
     for k, piece in enumerate(garment_components(result.cloth_faces)):
         used, local = np.unique(result.cloth_faces[piece], return_inverse=True)
         detail = None if result.cloth_detail is None else result.cloth_detail[:, used]
+        uvs = None if cloth_uvs is None else \
+            cloth_uvs.reshape(-1, 3, 2)[piece].reshape(-1, 2)
         built.garments.append(_skinned_object(
             f"{name}_garment_{k}", result.cloth_verts[used], local.reshape(-1, 3),
             result.cloth_weights[used], detail, result, rig, collection, cloth_material,
-            cache_dir))
+            cache_dir, uvs))
         built.garments[-1][ROLE] = "garment"
     scene.frame_start, scene.frame_end = 0, result.frames - 1
     scene.render.fps = max(1, int(round(result.fps)))
@@ -148,7 +178,12 @@ def render_preview(path: str, frame: int = 0) -> None:
     scene = bpy.context.scene
     scene.frame_set(frame)
     scene.render.engine = 'BLENDER_WORKBENCH'
-    scene.display.shading.color_type = 'MATERIAL'
+    scene.display.shading.color_type = 'TEXTURE'
+    scene.display.shading.light = 'STUDIO'
+    if scene.world is None:
+        scene.world = bpy.data.worlds.new("d3human_preview")
+    scene.world.color = (0.6, 0.6, 0.6)
+    scene.render.film_transparent = False
     scene.render.image_settings.file_format = 'PNG'
     scene.render.filepath = path
     bpy.ops.render.render(write_still=True)

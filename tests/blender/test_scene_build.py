@@ -36,7 +36,7 @@ def world_verts(obj):
 
 
 def test_built_scene_matches_the_result_folder(clean_scene, gt_result, tmp_path):
-    built = build_scene(gt_result, name="gt", cache_dir=str(tmp_path))
+    built = build_scene(gt_result, name="gt", cache_dir=str(tmp_path), texture_size=256)
     result = gt_result
     scene = clean_scene
     assert (scene.frame_start, scene.frame_end) == (0, FRAMES - 1)
@@ -78,6 +78,18 @@ def test_built_scene_matches_the_result_folder(clean_scene, gt_result, tmp_path)
     assert built.camera is not None and scene.camera == built.camera
     assert scene.render.resolution_x == result.width
 
+    # Albedo baked from the input frames into image textures on UVs (not vertex colours).
+    for obj in [built.body, *built.garments]:
+        assert obj.data.uv_layers, obj.name
+        texture = next(n for n in obj.active_material.node_tree.nodes
+                       if n.type == 'TEX_IMAGE')
+        assert texture.image.size[0] == 256
+    cloth_png = tmp_path / "gt_cloth_albedo.png"
+    import cv2
+
+    image = cv2.imread(str(cloth_png))[..., ::-1]
+    assert image.std() > 5  # the striped garment texture came through, not a flat fill
+
 
 def test_build_blend_command_writes_a_blend_and_preview(gt_result, tmp_path):
     out, preview = tmp_path / "scene.blend", tmp_path / "preview.png"
@@ -101,3 +113,7 @@ def test_operators_build_prepare_cloth_and_export(addon_module, clean_scene, gt_
     assert bpy.ops.d3human.export(filepath=str(tmp_path / "avatar.glb"),
                                   format="GLB") == {'FINISHED'}
     assert (tmp_path / "avatar.glb").stat().st_size > 100_000
+    images_before = set(bpy.data.images)
+    bpy.ops.import_scene.gltf(filepath=str(tmp_path / "avatar.glb"))
+    new_images = [i for i in bpy.data.images if i not in images_before]
+    assert len(new_images) >= 2  # body and garment textures travel inside the .glb
