@@ -19,6 +19,11 @@ class D3HumanSceneSettings(bpy.types.PropertyGroup):
     profile: EnumProperty(name="Profile", items=PROFILES, default="quick")
     stages: StringProperty(name="Stages", default="template",
                            description="Comma-separated stages to run")
+    texture_size: EnumProperty(
+        name="Texture", description="Size of the albedo textures baked from the input "
+        "frames when the scene is built (None keeps flat colours)",
+        items=[("0", "None", ""), ("256", "256", ""), ("512", "512", ""),
+               ("1024", "1024", ""), ("2048", "2048", "")], default="1024")
     environment_report: StringProperty(
         name="Environment", description="Last environment check, one line per item",
         default="")

@@ -14,6 +14,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="the .blend file to write")
     parser.add_argument("--preview", help="also render a Workbench PNG of frame 0 here")
     parser.add_argument("--name", default="reconstruction", help="collection name")
+    parser.add_argument("--texture-size", type=int, default=1024,
+                        help="albedo texture size baked from the input frames (0: none)")
 
 
 def run(args) -> int:
@@ -35,7 +37,8 @@ def run(args) -> int:
     bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
     cache_dir = out.parent / (out.stem + "_cache")
     cache_dir.mkdir(parents=True, exist_ok=True)
-    build_scene(result, name=args.name, cache_dir=str(cache_dir))
+    build_scene(result, name=args.name, cache_dir=str(cache_dir),
+                texture_size=args.texture_size)
     with atomic_path(out) as tmp:
         bpy.ops.wm.save_as_mainfile(filepath=str(tmp), check_existing=False, copy=True)
         backup = Path(str(tmp) + "1")  # Blender backs up the (empty) temp file it replaced

@@ -54,7 +54,8 @@ class D3HUMAN_OT_build_scene(HardenedOperator):
         path = bpy.path.abspath(context.scene.d3human.result_dir)
         result = load_result(path)
         name = os.path.basename(os.path.normpath(path)) or "reconstruction"
-        built = build_scene(result, name=name)
+        built = build_scene(result, name=name,
+                            texture_size=int(context.scene.d3human.texture_size))
         context.view_layer.objects.active = built.body
         self.report({'INFO'}, f"Built '{built.collection.name}': body, "
                               f"{len(built.garments)} garment piece(s), {result.frames} frames")

@@ -112,6 +112,7 @@ class D3HUMAN_PT_result(_ReconstructPanel, bpy.types.Panel):
     def draw(self, context):
         layout = self.layout
         layout.prop(context.scene.d3human, "result_dir")
+        layout.prop(context.scene.d3human, "texture_size")
         layout.operator("d3human.build_scene", icon='OUTLINER_OB_ARMATURE')
         layout.operator("d3human.export", icon='EXPORT')
 

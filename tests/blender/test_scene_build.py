@@ -94,7 +94,7 @@ def test_built_scene_matches_the_result_folder(clean_scene, gt_result, tmp_path)
 def test_build_blend_command_writes_a_blend_and_preview(gt_result, tmp_path):
     out, preview = tmp_path / "scene.blend", tmp_path / "preview.png"
     assert cli.main(["build-blend", str(gt_result.path), "--out", str(out), "--preview",
-                     str(preview)]) == 0
+                     str(preview), "--texture-size", "128"]) == 0
     assert out.stat().st_size > 100_000 and preview.stat().st_size > 1000
     assert not list(tmp_path.glob(".*"))  # no temporary file left behind
     assert (tmp_path / "scene_cache" / "reconstruction_body.pc2").exists()
@@ -104,6 +104,7 @@ def test_operators_build_prepare_cloth_and_export(addon_module, clean_scene, gt_
                                                   tmp_path):
     settings = bpy.context.scene.d3human
     settings.result_dir = str(gt_result.path)
+    settings.texture_size = "256"
     assert bpy.ops.d3human.build_scene() == {'FINISHED'}
     assert bpy.ops.d3human.prepare_cloth(preset="tshirt") == {'FINISHED'}
     garments = [o for o in bpy.data.objects if o.get("d3human_role") == "garment"]

@@ -63,6 +63,7 @@ def angle(a, b):
 def test_bvh_motion_drives_the_reconstruction(addon_module, clean_scene, tmp_path):
     result = make_gt_result(tmp_path / "b", 2)
     bpy.context.scene.d3human.result_dir = str(result.path)
+    bpy.context.scene.d3human.texture_size = "0"
     assert bpy.ops.d3human.build_scene() == {'FINISHED'}
     bvh = tmp_path / "walk.bvh"
     write_bvh(bvh)
@@ -98,6 +99,7 @@ def test_motion_of_another_person_is_skinned_exactly(addon_module, clean_scene, 
     a = make_gt_result(tmp_path / "a", 3, "gender=0.9,weight=0.8,age=0.67")
     b = make_gt_result(tmp_path / "b", 2, "gender=0.1,weight=0.3,age=0.67")
     bpy.context.scene.d3human.result_dir = str(b.path)
+    bpy.context.scene.d3human.texture_size = "0"
     assert bpy.ops.d3human.build_scene() == {'FINISHED'}
     assert bpy.ops.d3human.apply_motion(filepath=str(a.path)) == {'FINISHED'}
     body_model = load_body_model("anny")

@@ -13,6 +13,7 @@ def test_swapped_garment_fits_body_b_at_rest_and_in_motion(addon_module, clean_s
     a = make_gt_result(tmp_path / "a", 3, "gender=0.1,weight=0.3,height=0.6,age=0.67")
     b = make_gt_result(tmp_path / "b", 3, "gender=0.9,weight=0.8,height=0.4,age=0.67")
     bpy.context.scene.d3human.result_dir = str(b.path)
+    bpy.context.scene.d3human.texture_size = "0"
     assert bpy.ops.d3human.build_scene() == {'FINISHED'}
     assert bpy.ops.d3human.swap_garment(source=str(a.path)) == {'FINISHED'}
     swapped = bpy.context.view_layer.objects.active
