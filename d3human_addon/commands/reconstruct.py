@@ -1,0 +1,110 @@
+"""`d3human reconstruct SEQ --out RESULT`: run the reconstruction stages with a progress bar.
+
+Validation runs first; a bad folder fails before any optimization. Ctrl-C cancels after the
+current step and keeps a checkpoint; running the same command again resumes from it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+# OpenMP threads that spin while waiting make a CPU run many times slower when other
+# processes share the cores (measured on a loaded 2-core machine, same small stage:
+# 1.4-1.8 s per step spinning, 0.18-0.23 s passive). Read when torch loads its OpenMP
+# runtime, so it is set when this module is imported, before torch; a user's value wins.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+HELP = "reconstruct clothing and body templates from a sequence folder (writes RESULT)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("sequence", metavar="SEQ", help="sequence folder")
+    parser.add_argument("--out", required=True, metavar="RESULT", help="result folder")
+    parser.add_argument("--profile", default="quick", help="quick | standard | high")
+    parser.add_argument("--device", default="auto", help="auto | cpu | cuda")
+    parser.add_argument("--stages", default="template", help="comma-separated (template)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a setting of the profile, e.g. steps=200 or "
+                             "grid.cell=0.03 (repeatable)")
+    parser.add_argument("--checkpoint-every", type=int, default=100, metavar="STEPS")
+    parser.add_argument("--body-model-path", default=None,
+                        help="SMPL/SMPL-X model file for sequences that use them")
+    parser.add_argument("--threads", type=int, default=0,
+                        help="CPU threads for torch (0: torch's default)")
+
+
+def _progress_bar(enabled: bool):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=0, unit="step", dynamic_ncols=True, file=sys.stderr)
+
+
+def _follow(job, bar, quiet_every: float = 30.0) -> None:
+    """Show the job's events until it ends (tqdm on a terminal, a line now and then else)."""
+    last_line = 0.0
+    while True:
+        for event in job.drain():
+            if event.kind == "progress":
+                if bar is not None:
+                    if bar.total != event.total:
+                        bar.reset(total=event.total)
+                        bar.set_description(event.stage)
+                    bar.n = event.step
+                    bar.set_postfix(loss=f"{event.losses.get('total', float('nan')):.4g}",
+                                    refresh=False)
+                    bar.refresh()
+                elif time.monotonic() - last_line > quiet_every or event.step == event.total:
+                    last_line = time.monotonic()
+                    eta = f", eta {event.eta_s:.0f} s" if event.eta_s is not None else ""
+                    print(f"{event.stage}: step {event.step}/{event.total}, loss "
+                          f"{event.losses.get('total', float('nan')):.4g}{eta}", flush=True)
+            elif event.kind == "stage_done":
+                print(f"{event.stage}: done{' (' + event.message + ')' if event.message else ''}",
+                      file=sys.stderr, flush=True)
+        if not job.running:
+            return
+        time.sleep(0.1)
+
+
+def run(args) -> int:
+    import torch
+
+    from ..core.recon.reconstruct import make_job
+    from ..core.recon.settings import merge_overrides
+
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
+    job = make_job(args.sequence, args.out, profile=args.profile, device=args.device,
+                   stages=args.stages, overrides=merge_overrides(args.set),
+                   checkpoint_every=args.checkpoint_every, body_model_path=args.body_model_path)
+    bar = _progress_bar(sys.stderr.isatty())
+    job.start()
+    try:
+        _follow(job, bar)
+    except KeyboardInterrupt:
+        job.cancel()
+        print("\ncancelling after the current step ...", file=sys.stderr, flush=True)
+        job.wait()
+    finally:
+        if bar is not None:
+            bar.close()
+    if job.error is not None:
+        from ..core.errors import D3HumanError
+        from ..core.recon.job import Cancelled
+
+        if isinstance(job.error, Cancelled):
+            print(f"d3human reconstruct: {job.error}; run the same command to resume",
+                  file=sys.stderr)
+            return 130
+        if isinstance(job.error, D3HumanError):
+            raise job.error
+        errors = [e.message for e in job.drain() if e.kind == "error"]
+        print("d3human reconstruct: internal error\n" + "\n".join(errors), file=sys.stderr)
+        return 1
+    print(f"result: {args.out}")
+    return 0

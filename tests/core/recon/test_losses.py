@@ -1,0 +1,65 @@
+"""Loss terms against analytic values."""
+
+import numpy as np
+import torch
+
+from d3human_addon.core.geometry.hmsdf import BODY, CLOTH
+from d3human_addon.core.geometry.tetgrid import build_band_grid
+from d3human_addon.core.recon import losses as L
+
+
+def sphere_grid(radius=0.2, cell=0.02):
+    sdf = lambda p: np.linalg.norm(p, axis=1) - radius  # noqa: E731
+    return build_band_grid(sdf, [-0.35] * 3, [0.35] * 3, cell, 0.06, use_cache=False)
+
+
+def test_eikonal_is_zero_for_a_linear_distance_and_positive_otherwise():
+    grid = sphere_grid()
+    op = L.tet_gradient_operator(grid)
+    plane = grid.verts @ torch.tensor([0.6, 0.0, 0.8])         # |grad| = 1 exactly
+    assert L.eikonal_loss(plane, grid, op).item() < 1e-10
+    doubled = 2.0 * plane                                       # |grad| = 2 -> (2 - 1)^2 = 1
+    assert abs(L.eikonal_loss(doubled, grid, op).item() - 1.0) < 1e-5
+    # The sphere's own SDF sampled on the grid is close to a distance field.
+    assert L.eikonal_loss(grid.sdf, grid, op).item() < 0.01
+
+
+def test_hmsdf_label_loss_is_occlusion_aware_and_trains_both_sides():
+    hm = torch.zeros(1, 2, 2, requires_grad=True)
+    labels = torch.tensor([[[CLOTH, BODY], [0, CLOTH]]])
+    covered = torch.tensor([[[True, True], [True, False]]])
+    loss = L.hmsdf_label_loss(hm, labels, covered, clamp=1.0)
+    assert abs(loss.item() - 1.0) < 1e-6                        # 0.5 * 1 + 0.5 * 1
+    loss.backward()
+    g = hm.grad[0]
+    assert g[0, 0] < 0 and g[0, 1] > 0                          # clothing up, body down
+    assert g[1, 0] == 0 and g[1, 1] == 0                        # background, uncovered
+
+
+def test_hole_terms_follow_the_paper():
+    hm = torch.tensor([-0.5, 0.0, 0.05, 0.5], requires_grad=True)
+    opening = L.hole_opening_loss(hm)                           # only hm >= 0 counts
+    huber = torch.nn.functional.huber_loss(hm[1:], torch.zeros(3), reduction="mean",
+                                           delta=L.HUBER_DELTA)
+    assert torch.allclose(opening, huber)
+    visible = torch.tensor([True, True, True, False])
+    reg = L.hole_regularization_loss(hm, visible, epsilon=0.05)  # visible and near the cut
+    expected = torch.nn.functional.huber_loss(hm[1:3] - 0.05, torch.zeros(2), reduction="mean",
+                                              delta=L.HUBER_DELTA)
+    assert torch.allclose(reg, expected)
+
+
+def test_image_losses():
+    sil = torch.tensor([[[1.0, 0.5]]])
+    person = torch.tensor([[[1.0, 0.0]]])
+    assert abs(L.mask_loss(sil, person).item() - 0.125) < 1e-7
+    n = torch.tensor([[[[0.0, 0.0, -2.0], [1.0, 0.0, 0.0]]]])   # rendered, not unit
+    target = torch.tensor([[[[0.0, 0.0, -1.0], [0.0, 0.0, -1.0]]]])
+    valid = torch.tensor([[[True, True]]])
+    assert abs(L.normal_loss(n, target, valid).item() - 0.5) < 1e-6
+    rgb = L.rgb_loss(torch.ones(1, 1, 2, 3), torch.zeros(1, 1, 2, 3), torch.tensor([[[True,
+                                                                                    False]]]))
+    assert abs(rgb.item() - 1.0) < 1e-6
+    empty = L.rgb_loss(torch.ones(1, 1, 2, 3), torch.zeros(1, 1, 2, 3),
+                       torch.zeros(1, 1, 2, dtype=torch.bool))
+    assert empty.item() == 0.0

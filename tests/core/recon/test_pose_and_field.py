@@ -1,0 +1,72 @@
+"""Motion residuals and the sparse skinning of the clothed field."""
+
+import numpy as np
+import pytest
+import torch
+
+from d3human_addon.core.body import BodyModel, load_body_model
+from d3human_addon.core.body.rotations import axis_angle_to_matrix
+from d3human_addon.core.errors import ConfigError
+from d3human_addon.core.recon.field import skin_sparse, sparse_skin_weights
+from d3human_addon.core.recon.pose import MotionRefiner
+
+
+@pytest.fixture(scope="module")
+def anny():
+    return load_body_model("anny")
+
+
+def motion(body, frames=4):
+    shape = body.default_shape()
+    pose = body.pose_from_euler({"upperarm01.L": (0, -40, 10), "lowerleg01.R": (20, 0, 0),
+                                 "root": (0, 0, 30)}, root_translation=(0.1, 0.0, 1.0))
+    return {"shape": shape, "pose": pose.expand(frames, -1, -1, -1).clone(),
+            "translation": torch.zeros(frames, 3)}
+
+
+def test_zero_residuals_reproduce_the_input_motion(anny):
+    params = motion(anny)
+    refiner = MotionRefiner(anny, params, ("spine03", "upperarm01.L"))
+    pose, trans = refiner.pose(torch.arange(4))
+    assert torch.allclose(pose, params["pose"], atol=1e-5)
+    expected = anny.forward(params["shape"], params["pose"]).bone_transforms
+    assert torch.allclose(refiner.bone_transforms(torch.arange(4)), expected, atol=1e-5)
+
+
+def test_a_residual_undoes_an_estimator_error(anny):
+    """Noise composed on the left of a bone's rotation is cancelled by the inverse residual."""
+    params = motion(anny, 1)
+    bone = anny.bone_names.index("upperarm01.L")
+    error = torch.zeros(1, anny.num_bones, 3)
+    error[0, bone] = torch.tensor([0.05, -0.03, 0.04])
+    rot = axis_angle_to_matrix(error)
+    noisy = dict(params, pose=anny.pose_from_rotations(rot, None, params["shape"],
+                                                       params["pose"]))
+    refiner = MotionRefiner(anny, noisy, ("upperarm01.L",))
+    with torch.no_grad():
+        refiner.rotation[0, 1] = -error[0, bone]
+    exact = anny.forward(params["shape"], params["pose"]).bone_transforms
+    assert torch.allclose(refiner.bone_transforms(torch.arange(1)), exact, atol=1e-4)
+    # Gradients reach the residuals of the frames used, and only those.
+    refiner.bone_transforms(torch.arange(1)).sum().backward()
+    assert refiner.rotation.grad[0].abs().sum() > 0 and refiner.translation.grad.abs().sum() > 0
+
+
+def test_unknown_refine_bone_is_a_config_error(anny):
+    with pytest.raises(ConfigError, match="elbow"):
+        MotionRefiner(anny, motion(anny), ("elbow.L",))
+
+
+def test_sparse_skinning_matches_dense_lbs(anny):
+    params = motion(anny, 2)
+    transforms = anny.forward(params["shape"], params["pose"]).bone_transforms
+    verts, _ = anny.canonical(params["shape"])
+    dense = anny.skinning_weights()
+    idx, w = sparse_skin_weights(dense, k=8)
+    kept = torch.zeros_like(dense).scatter_(1, idx, w)
+    reference = BodyModel.skin(verts, kept, transforms)
+    assert torch.allclose(skin_sparse(verts, idx, w, transforms), reference, atol=1e-5)
+    # 8 bones already reproduce the full weights to well under a millimetre.
+    full = BodyModel.skin(verts, dense, transforms)
+    assert (skin_sparse(verts, idx, w, transforms) - full).norm(dim=-1).max() < 1e-3
+    np.testing.assert_allclose(w.sum(1).numpy(), 1.0, atol=1e-6)
