@@ -21,6 +21,7 @@ import torch
 
 from ..body.motion import save_motion
 from ..io.atomic import save_npz, write_bytes, write_json
+from ..io.ply import write_ply
 from .job import Event
 
 RESULT_FORMAT = "d3human-result"
@@ -28,20 +29,6 @@ RESULT_VERSION = 1
 # Overlay colours (RGB) of the previews.
 CLOTH_RGB = np.array([150, 90, 220], np.float32)
 BODY_RGB = np.array([240, 170, 90], np.float32)
-
-
-def write_ply(path: Path, verts: np.ndarray, faces: np.ndarray) -> None:
-    """Binary little-endian PLY: float32 vertices, int32 triangles, written atomically."""
-    verts = np.ascontiguousarray(verts, dtype="<f4").reshape(-1, 3)
-    faces = np.ascontiguousarray(faces, dtype="<i4").reshape(-1, 3)
-    header = (f"ply\nformat binary_little_endian 1.0\nelement vertex {len(verts)}\n"
-              "property float x\nproperty float y\nproperty float z\n"
-              f"element face {len(faces)}\nproperty list uchar int vertex_indices\n"
-              "end_header\n").encode("ascii")
-    rows = np.zeros(len(faces), dtype=[("n", "u1"), ("v", "<i4", (3,))])
-    rows["n"] = 3
-    rows["v"] = faces
-    write_bytes(path, header + verts.tobytes() + rows.tobytes())
 
 
 def motion_arrays(body, refined: dict, original: dict) -> dict:
