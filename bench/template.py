@@ -21,7 +21,10 @@ import sys
 import time
 from pathlib import Path
 
-import torch
+# Before torch loads OpenMP: spinning threads are 7-8x slower on a shared machine.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import torch  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 

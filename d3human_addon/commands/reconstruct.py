@@ -103,8 +103,10 @@ def run(args) -> int:
             return 130
         if isinstance(job.error, D3HumanError):
             raise job.error
-        errors = [e.message for e in job.drain() if e.kind == "error"]
-        print("d3human reconstruct: internal error\n" + "\n".join(errors), file=sys.stderr)
+        import traceback
+
+        detail = "".join(traceback.format_exception(job.error))
+        print(f"d3human reconstruct: internal error\n{detail}", file=sys.stderr)
         return 1
     print(f"result: {args.out}")
     return 0

@@ -19,8 +19,10 @@ images saw skin, drawn in by up to `clearance` towards the seam (`ramp` is 1 at 
 a field on a tet grid is closed and manifold once the grid's own boundary is kept off it
 (outer boundary positive, inner boundary negative), and the largest component is kept.
 Linear interpolation on the grid can bring the extracted hidden body a few millimetres
-closer to the garment than the field says; `enforce_clearance` then moves those vertices
-along the garment's normals until they are `clearance` inside.
+closer to the garment than the field says in tight concave creases (crotch, armpits: an
+error of about cell^2 / (8 radius)); `push_outside` then moves the few garment vertices
+concerned out of the body (moving the body instead folds it, which makes inside and
+outside ambiguous).
 """
 
 from __future__ import annotations
@@ -162,7 +164,6 @@ def complete_body(grid: TetGrid, verts: torch.Tensor, surface_verts: np.ndarray,
     if not (is_watertight(f) and is_manifold(f) and is_consistently_oriented(f)):
         raise OptimizationError("body completion is not watertight and manifold; this is a bug "
                                 "(please report it with the result folder)")
-    v = enforce_clearance(v, surface_verts, surface_faces, cloth_faces, surface_sdf, clearance)
     centroids = v[f].mean(axis=1)
     near_vis = _nearest_distance(visible_points, centroids)
     near_cloth = _nearest_distance(cloth_points, centroids)
@@ -170,34 +171,33 @@ def complete_body(grid: TetGrid, verts: torch.Tensor, surface_verts: np.ndarray,
     return CompletedBody(v.astype(np.float32), f.astype(np.int32), visible_face)
 
 
-def enforce_clearance(body_verts: np.ndarray, surface_verts: np.ndarray,
-                      surface_faces: np.ndarray, cloth_faces: np.ndarray, surface_sdf,
-                      clearance: float, iterations: int = 3) -> np.ndarray:
-    """Move body vertices under the garment to at least `clearance` inside the clothed surface.
+def push_outside(points: np.ndarray, body: CompletedBody, margin: float,
+                 iterations: int = 3) -> tuple[np.ndarray, int, float]:
+    """Move the points that are inside the body, or closer than `margin` to it, out.
 
-    The extracted zero level of the combined field is piecewise linear on the grid, so it can
-    come a few millimetres closer to the garment than the field says; this closes the gap
-    exactly. Only vertices whose nearest clothed-surface point is on the garment move, along
-    that face's normal (the visible body, on the body faces, stays where the images put it).
+    The last guarantee that no garment vertex is inside the body: where the piecewise-linear
+    extraction leaves a body triangle across a garment vertex (a few millimetres at most),
+    the vertex moves to `margin` outside, along the direction to its nearest body point.
 
     Args:
-        body_verts: (V, 3) float metres. surface_*: the clothed surface and its garment faces.
-        surface_sdf: BodySDF of the clothed surface.
+        points: (P, 3) float metres (garment vertices). body: the completed body.
+        margin: metres.
     Returns:
-        (V, 3) float64 moved vertices (same topology).
+        (P, 3) float32 moved points, how many moved and the largest move (metres).
     """
-    from ..body.proximity import TriangleProximity
-
-    v = np.asarray(body_verts, np.float64).copy()
-    a, b, c = (surface_verts[surface_faces[:, i]] for i in range(3))
-    normals = np.cross(b - a, c - a)
-    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-20)
-    proximity = TriangleProximity(surface_verts, surface_faces)
+    start = np.asarray(points, np.float64)
+    p = start.copy()
+    sdf = BodySDF(body.verts, body.faces)
+    moved = np.zeros(len(p), bool)
     for _ in range(iterations):
-        sd = surface_sdf(v)
-        face = proximity.query(v).face
-        move = cloth_faces[face] & (sd > -clearance)
-        if not move.any():
+        signed, closest = sdf.query(p)
+        bad = signed < 0.99 * margin
+        if not bad.any():
             break
-        v[move] -= (sd[move] + clearance)[:, None] * normals[face[move]]
-    return v
+        offset = p[bad] - closest[bad]
+        length = np.linalg.norm(offset, axis=1, keepdims=True)
+        direction = np.where(signed[bad, None] < 0, -offset, offset) / np.maximum(length, 1e-12)
+        p[bad] = closest[bad] + margin * direction
+        moved |= bad
+    largest = float(np.linalg.norm(p - start, axis=1).max(initial=0.0))
+    return p.astype(np.float32), int(moved.sum()), largest

@@ -12,7 +12,7 @@ import numpy as np
 import torch
 
 from ..errors import OptimizationError
-from ..geometry.completion import complete_body
+from ..geometry.completion import complete_body, push_outside
 from ..geometry.hmsdf import BODY, CLOTH, split_by_hmsdf
 from ..geometry.mesh import face_adjacency, face_areas, is_manifold, is_watertight
 from ..geometry.regions import aggregate_regions, boundary_loops, connected_components
@@ -123,12 +123,15 @@ def extract_templates(stage) -> Templates:
         done = complete_body(stage.grid, positions, verts, faces, labels == CLOTH,
                              body_sdf(positions.cpu(), band=band), ex.clearance,
                              ex.visible_depth, ex.seam_width)
+        cloth_v, pushed, largest_push = push_outside(cloth_v, done, 0.5 * ex.clearance)
     weights = stage.body.skinning_weights().detach().cpu()
     cloth_w = transfer_skin_weights(cloth_v, cloth_f, canon, shell, weights).numpy()
     body_w = transfer_skin_weights(done.verts, done.faces, canon, shell, weights).numpy()
     stats = {
         "expected_components": {"body": expected[BODY], "cloth": expected[CLOTH]},
         "cloth": {"verts": int(len(cloth_v)), "faces": int(len(cloth_f)),
+                  "pushed_out_of_body": pushed,
+                  "largest_push_mm": round(1000.0 * largest_push, 2),
                   "boundary_loops": len(boundary_loops(cloth_f)),
                   "manifold": bool(is_manifold(cloth_f, allow_boundary=True))},
         "body": {"verts": int(len(done.verts)), "faces": int(len(done.faces)),

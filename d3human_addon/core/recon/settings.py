@@ -26,7 +26,7 @@ class GridSettings:
 
     cell: float = 0.02
     margin: float = 0.08
-    max_offset: float = 0.5
+    max_offset: float = 0.2
 
 
 @dataclass(frozen=True)

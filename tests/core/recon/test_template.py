@@ -1,0 +1,186 @@
+"""Stage 1 end to end on a tiny synthetic sequence: accuracy a broken pipeline cannot reach,
+open clothing, watertight body, cancel/resume, events and failures."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import trimesh
+
+from d3human_addon.core.body.sdf import BodySDF
+from d3human_addon.core.errors import InputError, OptimizationError
+from d3human_addon.core.eval.evaluate import evaluate
+from d3human_addon.core.geometry.mesh import is_manifold, is_watertight
+from d3human_addon.core.geometry.regions import boundary_loops
+from d3human_addon.core.recon.job import Cancelled, Job
+from d3human_addon.core.recon.reconstruct import make_job
+from d3human_addon.core.recon.settings import load_settings
+from d3human_addon.core.recon.template import TemplateStage
+
+from .conftest import SMALL
+
+E2E_STEPS = 150
+
+
+def read(path):
+    mesh = trimesh.load(path, process=False, force="mesh")
+    return np.asarray(mesh.vertices), np.asarray(mesh.faces)
+
+
+@pytest.fixture(scope="module")
+def e2e_result(small_sequence, tmp_path_factory):
+    out = tmp_path_factory.mktemp("e2e") / "result"
+    job = make_job(small_sequence, out, "quick", "cpu", overrides=dict(SMALL, steps=E2E_STEPS))
+    job.run()
+    return out, job.drain()
+
+
+def test_end_to_end_beats_the_input_body_and_gives_open_cloth_and_closed_body(
+        e2e_result, small_sequence):
+    out, _ = e2e_result
+    scores = evaluate(out, small_sequence, samples=4000)
+    cd, base = scores["cd_mm"], scores["baseline_cd_mm"]
+    assert cd["all"] < 0.7 * base["all"], (cd, base)
+    assert cd["cloth"] < 0.7 * base["cloth"], (cd, base)
+    cloth_v, cloth_f = read(out / "template" / "cloth.ply")
+    body_v, body_f = read(out / "template" / "body.ply")
+    assert len(boundary_loops(cloth_f)) >= 3 and is_manifold(cloth_f, allow_boundary=True)
+    assert is_watertight(body_f) and is_manifold(body_f)
+    # No clothing vertex inside the body (canonical space; exact signed distance), and the
+    # final push out of the body only touched a few vertices (it is not what separates them).
+    assert BodySDF(body_v, body_f)(cloth_v).min() > 0
+    # At this 3 cm grid the piecewise-linear body crosses the garment in tight creases by up
+    # to ~cell^2 / (8 radius); a body completed outside the garment would push most vertices.
+    cloth = json.loads((out / "result.json").read_text())["meshes"]["cloth"]
+    assert cloth["pushed_out_of_body"] <= 0.05 * len(cloth_v), cloth
+    assert cloth["largest_push_mm"] <= 10.0, cloth
+
+
+def test_result_folder_follows_the_contract(e2e_result, small_sequence):
+    out, _ = e2e_result
+    result = json.loads((out / "result.json").read_text())
+    assert result["format"] == "d3human-result" and result["frames"] == 6
+    timings = result["timings"]["template"]
+    assert {"setup_s", "optimize_s", "extract_s", "write_s", "total_s"} <= set(timings)
+    assert result["config"]["template"]["steps"] == E2E_STEPS
+    assert result["final_losses"]["template"]["mask"] < 0.05
+    with np.load(out / "skin.npz", allow_pickle=False) as skin:
+        cloth_v, _ = read(out / "template" / "cloth.ply")
+        assert skin["cloth_weights"].shape == (len(cloth_v), len(skin["bone_names"]))
+        np.testing.assert_allclose(skin["cloth_weights"].sum(1), 1.0, atol=1e-4)
+    with np.load(out / "motion.npz", allow_pickle=False) as motion:
+        assert motion["pose"].shape == (6, 104, 4, 4)
+    for i in range(6):
+        assert (out / "frames" / f"cloth_{i:06d}.ply").is_file()
+        assert (out / "frames" / f"body_{i:06d}.ply").is_file()
+    assert (out / "previews" / "losses.png").is_file()
+    assert list((out / "previews").glob("overlay_*.png"))
+
+
+def test_events_are_monotone_and_end_with_done(e2e_result):
+    out, events = e2e_result
+    steps = [e.step for e in events if e.kind == "progress"]
+    assert steps == list(range(1, E2E_STEPS + 1))
+    assert any(e.kind == "preview" for e in events)
+    assert events[-1].kind == "done" and events[-1].path == str(out)
+
+
+class CancelAt:
+    """A TemplateStage whose step `at` asks the job to cancel (as a user would mid-step)."""
+
+    def __init__(self, stage, job_box, at):
+        self._stage, self._box, self._at = stage, job_box, at
+
+    def __getattr__(self, name):
+        return getattr(self._stage, name)
+
+    def step(self, index):
+        if index == self._at:
+            self._box[0].cancel()
+        return self._stage.step(index)
+
+
+def test_cancel_stops_within_one_step_and_resume_matches(small_sequence, tmp_path):
+    import torch
+
+    settings = load_settings("quick", dict(SMALL, steps=8))
+    reference = tmp_path / "reference"
+    Job(reference, [("template", lambda: TemplateStage(small_sequence, settings))],
+        checkpoint_every=0).run()
+
+    out = tmp_path / "resumed"
+    box = []
+    job = Job(out, [("template", lambda: CancelAt(TemplateStage(small_sequence, settings),
+                                                  box, at=3))], checkpoint_every=0)
+    box.append(job)
+    with pytest.raises(Cancelled):
+        job.run()
+    events = job.drain()
+    assert events[-1].kind == "cancelled"
+    assert max(e.step for e in events if e.kind == "progress") == 4  # step 3 finished, no more
+    checkpoint = torch.load(out / "checkpoint_template.pt", weights_only=True)
+    assert checkpoint["next_step"] == 4
+    Job(out, [("template", lambda: TemplateStage(small_sequence, settings))]).run()
+    for name in ("template/cloth.ply", "template/body.ply"):
+        assert (out / name).read_bytes() == (reference / name).read_bytes(), name
+
+
+def test_bad_folder_fails_before_any_optimization(sequence_copy, tmp_path):
+    shutil.rmtree(sequence_copy / "masks")
+    with pytest.raises(InputError, match="masks"):
+        make_job(sequence_copy, tmp_path / "out")
+
+
+def test_camera_that_misses_the_masks_is_an_error_event(sequence_copy, tmp_path):
+    camera = json.loads((sequence_copy / "camera.json").read_text())
+    # A camera from another shot: the person lands a metre to the side of the masks.
+    world_to_camera = np.asarray(camera["world_to_camera"], float)
+    world_to_camera[0, 3] += 1.0
+    camera["world_to_camera"] = world_to_camera.tolist()
+    (sequence_copy / "camera.json").write_text(json.dumps(camera))
+    job = make_job(sequence_copy, tmp_path / "out", overrides=dict(SMALL, steps=5))
+    job.start()
+    job.wait(600)
+    events = job.drain()
+    assert events[-1].kind == "error"
+    assert "masks" in events[-1].message and "camera" in events[-1].message
+
+
+def test_a_vanished_surface_names_the_likely_cause(small_sequence):
+    import torch
+
+    stage = TemplateStage(small_sequence, load_settings("quick", dict(SMALL, steps=3)))
+    with torch.no_grad():
+        stage.field.sdf.fill_(0.05)          # nothing inside: no zero level anywhere
+    with pytest.raises(OptimizationError, match="masks and the camera"):
+        stage.step(0)
+
+
+def test_command_line_reports_bad_input_and_unknown_settings(small_sequence, tmp_path, capsys):
+    from d3human_addon.cli import main
+
+    assert main(["reconstruct", str(tmp_path / "missing"), "--out", str(tmp_path / "r")]) == 1
+    assert "not a valid sequence folder" in capsys.readouterr().err
+    assert main(["reconstruct", str(small_sequence), "--out", str(tmp_path / "r"),
+                 "--set", "grid.cel=0.1"]) == 1
+    assert "unknown setting" in capsys.readouterr().err
+    assert main(["reconstruct", str(small_sequence), "--out", str(tmp_path / "r"),
+                 "--stages", "detail"]) == 1
+    assert "not built yet" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+
+
+def test_command_line_runs_and_resumes_a_finished_result(small_sequence, tmp_path, capsys):
+    from d3human_addon.cli import main
+
+    out = tmp_path / "r"
+    args = ["reconstruct", str(small_sequence), "--out", str(out), "--device", "cpu",
+            "--set", "steps=3", "--set", "resolution=80", "--set", "frames_per_step=2",
+            "--set", "grid.cell=0.03", "--set", "grid.margin=0.09"]
+    assert main(args) == 0
+    result = json.loads((out / "result.json").read_text())
+    assert result["config"]["template"]["steps"] == 3
+    assert "step 3/3" in capsys.readouterr().out
+    assert main(args) == 0                   # the finished stage is skipped
+    assert "already done" in capsys.readouterr().err
