@@ -53,7 +53,8 @@ def reconstruct(seq: Path, out: Path, profile: str, device: str, overrides: dict
     if device == "cuda":
         torch.cuda.reset_peak_memory_stats()
     started = time.perf_counter()
-    make_job(seq, out, profile, device, overrides=overrides, checkpoint_every=0).run()
+    make_job(seq, out, profile, device, stages="template", overrides=overrides,
+                 checkpoint_every=0).run()
     wall = time.perf_counter() - started
     result = json.loads((out / "result.json").read_text())
     timings = result["timings"]["template"]

@@ -25,13 +25,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, metavar="RESULT", help="result folder")
     parser.add_argument("--profile", default="quick", help="quick | standard | high")
     parser.add_argument("--device", default="auto", help="auto | cpu | cuda")
-    parser.add_argument("--stages", default="template", help="comma-separated (template)")
+    parser.add_argument("--stages", default="template,detail",
+                        help="comma-separated: template (stage 1), detail (stage 2)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="override a setting of the profile, e.g. steps=200 or "
-                             "grid.cell=0.03 (repeatable)")
+                        help="override a setting of the profile, e.g. steps=200, "
+                             "grid.cell=0.03 or detail.steps=100 (repeatable)")
     parser.add_argument("--checkpoint-every", type=int, default=100, metavar="STEPS")
     parser.add_argument("--body-model-path", default=None,
                         help="SMPL/SMPL-X model file for sequences that use them")
+    parser.add_argument("--perceptual-weights", default=None, metavar="FILE_OR_FOLDER",
+                        help="MobileNetV2 weights for stage 2's perceptual normal loss, when "
+                             "neither the torch hub cache nor the weights package has them")
     parser.add_argument("--threads", type=int, default=0,
                         help="CPU threads for torch (0: torch's default)")
 
@@ -81,7 +85,8 @@ def run(args) -> int:
         torch.set_num_threads(args.threads)
     job = make_job(args.sequence, args.out, profile=args.profile, device=args.device,
                    stages=args.stages, overrides=merge_overrides(args.set),
-                   checkpoint_every=args.checkpoint_every, body_model_path=args.body_model_path)
+                   checkpoint_every=args.checkpoint_every, body_model_path=args.body_model_path,
+                   perceptual_weights=args.perceptual_weights)
     bar = _progress_bar(sys.stderr.isatty())
     job.start()
     try:

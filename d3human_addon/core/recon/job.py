@@ -63,36 +63,28 @@ class Cancelled(D3HumanError):
     """The user cancelled the job; the checkpoint is kept."""
 
 
-class Job:
-    """Run `stages` (a list of factories `() -> Stage`) into `result_dir`.
+class BackgroundTask:
+    """Work that runs in a background thread (or the caller's) and reports through Events:
+    start/run/cancel/wait/drain. Subclasses implement `_work`, which emits "started",
+    progress and "done" itself; failures and cancellation become events here."""
 
-    Factories, not stages, so that expensive set-up happens inside the worker thread and a
-    skipped stage costs nothing.
-    """
+    thread_name = "d3human-task"
 
-    def __init__(self, result_dir: str | Path, stages: list[tuple[str, callable]],
-                 checkpoint_every: int = 100, max_bad_steps: int = 5,
-                 lr_factor_on_nan: float = 0.5):
-        self.result_dir = Path(result_dir)
-        self.stages = stages
-        self.checkpoint_every = checkpoint_every
-        self.max_bad_steps = max_bad_steps
-        self.lr_factor_on_nan = lr_factor_on_nan
+    def __init__(self):
         self.events: queue.Queue[Event] = queue.Queue()
         self._cancel = threading.Event()
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
 
-    # -- control -------------------------------------------------------------------------
-    def start(self) -> "Job":
+    def start(self) -> "BackgroundTask":
         """Run in a background thread and return at once."""
-        self._thread = threading.Thread(target=self._run_guarded, name="d3human-job",
+        self._thread = threading.Thread(target=self._run_guarded, name=self.thread_name,
                                         daemon=True)
         self._thread.start()
         return self
 
     def run(self) -> None:
-        """Run in the calling thread; raises what the job raised."""
+        """Run in the calling thread; raises what the work raised."""
         self._run_guarded()
         if self.error is not None:
             raise self.error
@@ -123,17 +115,9 @@ class Job:
     def emit(self, event: Event) -> None:
         self.events.put(event)
 
-    # -- the loop ------------------------------------------------------------------------
     def _run_guarded(self) -> None:
         try:
-            self.result_dir.mkdir(parents=True, exist_ok=True)
-            self.emit(Event("started", message=str(self.result_dir)))
-            for name, factory in self.stages:
-                if self._done_marker(name).exists():
-                    self.emit(Event("stage_done", stage=name, message="already done"))
-                    continue
-                self._run_stage(factory())
-            self.emit(Event("done", path=str(self.result_dir)))
+            self._work()
         except Cancelled as exc:
             self.error = exc
             self.emit(Event("cancelled", message=str(exc)))
@@ -141,6 +125,39 @@ class Job:
             self.error = exc
             detail = "" if isinstance(exc, D3HumanError) else "\n" + traceback.format_exc()
             self.emit(Event("error", message=f"{type(exc).__name__}: {exc}{detail}"))
+
+    def _work(self) -> None:
+        raise NotImplementedError
+
+
+class Job(BackgroundTask):
+    """Run `stages` (a list of factories `() -> Stage`) into `result_dir`.
+
+    Factories, not stages, so that expensive set-up happens inside the worker thread and a
+    skipped stage costs nothing.
+    """
+
+    thread_name = "d3human-job"
+
+    def __init__(self, result_dir: str | Path, stages: list[tuple[str, callable]],
+                 checkpoint_every: int = 100, max_bad_steps: int = 5,
+                 lr_factor_on_nan: float = 0.5):
+        super().__init__()
+        self.result_dir = Path(result_dir)
+        self.stages = stages
+        self.checkpoint_every = checkpoint_every
+        self.max_bad_steps = max_bad_steps
+        self.lr_factor_on_nan = lr_factor_on_nan
+
+    def _work(self) -> None:
+        self.result_dir.mkdir(parents=True, exist_ok=True)
+        self.emit(Event("started", message=str(self.result_dir)))
+        for name, factory in self.stages:
+            if self._done_marker(name).exists():
+                self.emit(Event("stage_done", stage=name, message="already done"))
+                continue
+            self._run_stage(factory())
+        self.emit(Event("done", path=str(self.result_dir)))
 
     def _done_marker(self, name: str) -> Path:
         return self.result_dir / f"stage_{name}.done"

@@ -108,11 +108,12 @@ class TemplateSettings:
         return dataclasses.asdict(self)
 
 
-def _merge(base: dict, top: dict) -> dict:
+def merge_nested(base: dict, top: dict) -> dict:
+    """`top` over `base`, table by table (neither is modified)."""
     out = dict(base)
     for key, value in top.items():
         if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
+            out[key] = merge_nested(out[key], value)
         else:
             out[key] = value
     return out
@@ -138,7 +139,9 @@ def _coerce(value, default, where: str):
     raise ConfigError(f"setting {where} must be a {type(default).__name__}, got {value!r}")
 
 
-def _build(cls, values: dict, where: str):
+def build_settings(cls, values: dict, where: str):
+    """The frozen dataclass `cls` from a nested dict; unknown keys and wrong types are
+    ConfigErrors naming the key (`where` prefixes it, e.g. "detail.")."""
     if not isinstance(values, dict):
         raise ConfigError(f"setting {where or 'root'} must be a table, got {values!r}")
     fields = {f.name: f for f in dataclasses.fields(cls)}
@@ -151,7 +154,7 @@ def _build(cls, values: dict, where: str):
     for name, value in values.items():
         default = getattr(defaults, name)
         if dataclasses.is_dataclass(default):
-            kwargs[name] = _build(type(default), value, f"{where}{name}.")
+            kwargs[name] = build_settings(type(default), value, f"{where}{name}.")
         else:
             kwargs[name] = _coerce(value, default, where + name)
     return cls(**kwargs)
@@ -181,10 +184,11 @@ def _validate(s: TemplateSettings) -> None:
 
 def available_profiles(path: str | Path = PROFILES_PATH) -> list[str]:
     """Names of the profiles in the settings file."""
-    return sorted(_read(path).get("profiles", {}))
+    return sorted(read_profiles(path).get("profiles", {}))
 
 
-def _read(path) -> dict:
+def read_profiles(path) -> dict:
+    """The parsed profiles TOML file at `path` (ConfigError when it does not parse)."""
     try:
         with open(path, "rb") as fh:
             return tomllib.load(fh)
@@ -201,14 +205,14 @@ def load_settings(profile: str = "quick", overrides: dict | None = None,
     Raises:
         ConfigError: unknown profile, unknown key, wrong type or an invalid value.
     """
-    data = _read(path)
+    data = read_profiles(path)
     profiles = data.get("profiles", {})
     if profile not in profiles:
         raise ConfigError(f"unknown profile '{profile}'; choose one of "
                           f"{', '.join(sorted(profiles))}")
-    merged = _merge(_merge(data.get("defaults", {}), profiles[profile] or {}), overrides or {})
+    merged = merge_nested(merge_nested(data.get("defaults", {}), profiles[profile] or {}), overrides or {})
     merged["profile"] = profile
-    settings = _build(TemplateSettings, merged, "")
+    settings = build_settings(TemplateSettings, merged, "")
     _validate(settings)
     return settings
 
@@ -235,5 +239,5 @@ def merge_overrides(items: list[str]) -> dict:
     """Several `parse_override` strings merged into one nested dict."""
     out: dict = {}
     for item in items:
-        out = _merge(out, parse_override(item))
+        out = merge_nested(out, parse_override(item))
     return out

@@ -31,7 +31,8 @@ def read(path):
 @pytest.fixture(scope="module")
 def e2e_result(small_sequence, tmp_path_factory):
     out = tmp_path_factory.mktemp("e2e") / "result"
-    job = make_job(small_sequence, out, "quick", "cpu", overrides=dict(SMALL, steps=E2E_STEPS))
+    job = make_job(small_sequence, out, "quick", "cpu", stages="template",
+                   overrides=dict(SMALL, steps=E2E_STEPS))
     job.run()
     return out, job.drain()
 
@@ -139,7 +140,8 @@ def test_camera_that_misses_the_masks_is_an_error_event(sequence_copy, tmp_path)
     world_to_camera[0, 3] += 1.0
     camera["world_to_camera"] = world_to_camera.tolist()
     (sequence_copy / "camera.json").write_text(json.dumps(camera))
-    job = make_job(sequence_copy, tmp_path / "out", overrides=dict(SMALL, steps=5))
+    job = make_job(sequence_copy, tmp_path / "out", stages="template",
+                   overrides=dict(SMALL, steps=5))
     job.start()
     job.wait(600)
     events = job.drain()
@@ -166,8 +168,11 @@ def test_command_line_reports_bad_input_and_unknown_settings(small_sequence, tmp
                  "--set", "grid.cel=0.1"]) == 1
     assert "unknown setting" in capsys.readouterr().err
     assert main(["reconstruct", str(small_sequence), "--out", str(tmp_path / "r"),
-                 "--stages", "detail"]) == 1
-    assert "not built yet" in capsys.readouterr().err
+                 "--set", "detail.stepz=3"]) == 1
+    assert "unknown setting(s) detail.stepz" in capsys.readouterr().err
+    assert main(["reconstruct", str(small_sequence), "--out", str(tmp_path / "r"),
+                 "--stages", "template,wrinkles"]) == 1
+    assert "unknown stage 'wrinkles'" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
 
 
@@ -176,6 +181,7 @@ def test_command_line_runs_and_resumes_a_finished_result(small_sequence, tmp_pat
 
     out = tmp_path / "r"
     args = ["reconstruct", str(small_sequence), "--out", str(out), "--device", "cpu",
+            "--stages", "template",
             "--set", "steps=3", "--set", "resolution=80", "--set", "frames_per_step=2",
             "--set", "grid.cell=0.03", "--set", "grid.margin=0.09"]
     assert main(args) == 0

@@ -1,0 +1,157 @@
+"""Settings of stage 2 (detail), frozen dataclasses loaded from `detail_profiles.toml`.
+
+    settings = load_detail_settings("quick", {"steps": 200, "weights": {"collision": 50}})
+
+Same rules as stage 1 (settings.py, whose merging and type checks are reused): a profile is
+`[defaults]` with the profile's keys on top, overrides on top of that, and an unknown key or
+a wrong type is a ConfigError.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..errors import ConfigError
+from .settings import build_settings, merge_nested, read_profiles
+
+DETAIL_PROFILES_PATH = Path(__file__).with_name("detail_profiles.toml")
+
+
+@dataclass(frozen=True)
+class NetworkSettings:
+    """Deformation MLPs (deform.py): encoding octaves, code size, width, hidden layers, and
+    the offset bound in metres."""
+
+    frequencies: int = 6
+    latent_dim: int = 16
+    width: int = 64
+    layers: int = 3
+    max_offset: float = 0.03
+
+
+@dataclass(frozen=True)
+class DetailOptimSettings:
+    """Adam learning rates; all decay exponentially to lr_decay of their start."""
+
+    lr_network: float = 2e-3
+    lr_latent: float = 1e-2
+    lr_albedo: float = 3e-2
+    lr_pose: float = 5e-4
+    lr_translation: float = 2e-4
+    lr_decay: float = 0.1
+    warmup_steps: int = 20
+
+
+@dataclass(frozen=True)
+class DetailWeights:
+    """Weight of each loss term (0 switches it off); see detail_profiles.toml."""
+
+    perceptual: float = 1.0
+    normal: float = 0.5
+    mask: float = 100.0
+    rgb: float = 1.0
+    collision: float = 1.0
+    normal_consistency: float = 0.05
+    laplacian: float = 0.5
+    pose_prior: float = 0.01
+    pose_smoothness: float = 0.1
+
+
+@dataclass(frozen=True)
+class CollisionSettings:
+    """epsilon: wanted clearance of the clothing outside the body; resolve: clearance the
+    final exact pass enforces (0: off). Metres."""
+
+    epsilon: float = 0.005
+    resolve: float = 0.001
+
+
+@dataclass(frozen=True)
+class PerceptualSettings:
+    """weights_path: MobileNetV2 weights (file or folder), after the hub cache and the
+    package; crop_margin: pixels kept around the person for the feature network."""
+
+    weights_path: str = ""
+    crop_margin: int = 8
+
+
+@dataclass(frozen=True)
+class DetailRefineSettings:
+    """Stage-2 motion refinement on top of the stage-1 motion (the template's bones)."""
+
+    pose: bool = True
+    translation: bool = True
+    smoothness_sigma: float = 0.01
+
+
+@dataclass(frozen=True)
+class DetailSettings:
+    """Everything stage 2 needs. resolution 0 means the template stage's."""
+
+    profile: str = "quick"
+    seed: int = 0
+    resolution: int = 0
+    frames_per_step: int = 2
+    steps: int = 300
+    previews: int = 3
+    network: NetworkSettings = field(default_factory=NetworkSettings)
+    optim: DetailOptimSettings = field(default_factory=DetailOptimSettings)
+    weights: DetailWeights = field(default_factory=DetailWeights)
+    collision: CollisionSettings = field(default_factory=CollisionSettings)
+    perceptual: PerceptualSettings = field(default_factory=PerceptualSettings)
+    refine: DetailRefineSettings = field(default_factory=DetailRefineSettings)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _validate(s: DetailSettings) -> None:
+    n = s.network
+    checks = [
+        (s.resolution == 0 or s.resolution >= 16, "resolution must be 0 or at least 16"),
+        (s.frames_per_step >= 1, "frames_per_step must be at least 1"),
+        (s.steps >= 1, "steps must be at least 1"),
+        (s.previews >= 0, "previews must be >= 0"),
+        (n.frequencies >= 0 and n.latent_dim >= 1 and n.width >= 1 and n.layers >= 1,
+         "network sizes must be positive (frequencies >= 0)"),
+        (n.max_offset > 0, "network.max_offset must be positive"),
+        (0 < s.optim.lr_decay <= 1, "optim.lr_decay must be in (0, 1]"),
+        (s.optim.warmup_steps >= 0, "optim.warmup_steps must be >= 0"),
+        (all(getattr(s.optim, f.name) >= 0 for f in dataclasses.fields(s.optim)),
+         "learning rates must be non-negative"),
+        (all(getattr(s.weights, f.name) >= 0 for f in dataclasses.fields(s.weights)),
+         "loss weights must be non-negative"),
+        (s.collision.epsilon > 0, "collision.epsilon must be positive"),
+        (0 <= s.collision.resolve <= s.collision.epsilon,
+         "collision.resolve must be in [0, collision.epsilon]"),
+        (s.perceptual.crop_margin >= 0, "perceptual.crop_margin must be >= 0"),
+        (s.refine.smoothness_sigma > 0, "refine.smoothness_sigma must be positive"),
+    ]
+    for ok, message in checks:
+        if not ok:
+            raise ConfigError(f"detail profile '{s.profile}': {message}")
+
+
+def available_detail_profiles(path: str | Path = DETAIL_PROFILES_PATH) -> list[str]:
+    return sorted(read_profiles(path).get("profiles", {}))
+
+
+def load_detail_settings(profile: str = "quick", overrides: dict | None = None,
+                         path: str | Path = DETAIL_PROFILES_PATH) -> DetailSettings:
+    """Stage-2 settings of `profile` with `overrides` (a nested dict) on top.
+
+    Raises:
+        ConfigError: unknown profile, unknown key, wrong type or an invalid value.
+    """
+    data = read_profiles(path)
+    profiles = data.get("profiles", {})
+    if profile not in profiles:
+        raise ConfigError(f"unknown profile '{profile}' for the detail stage; choose one of "
+                          f"{', '.join(sorted(profiles))}")
+    merged = merge_nested(merge_nested(data.get("defaults", {}), profiles[profile] or {}), overrides or {})
+    merged["profile"] = profile
+    settings = build_settings(DetailSettings, merged, "detail.")
+    _validate(settings)
+    return settings

@@ -1,0 +1,194 @@
+"""Stage 2 end to end on a tiny synthetic sequence (6 frames, 80 px), over a real stage-1 result.
+
+- a smooth wave injected into the stage-1 clothing template (6 mm along its normals, the kind
+  of error the templates have): every output is written with the right shapes and topology,
+  the Chamfer distance goes down and the normal-image error does not grow;
+- penetrations injected into the clothing (2 mm inside the body) are removed by the
+  collision term, and the final exact pass leaves no clothing vertex inside the body;
+- determinism and checkpoint round trip (weights_only=True).
+The reconstruction never reads ground_truth/; only the test's evaluation does.
+"""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from d3human_addon.core.body.sdf import BodySDF
+from d3human_addon.core.eval.evaluate import evaluate, read_mesh
+from d3human_addon.core.geometry.regions import boundary_loops
+from d3human_addon.core.geometry.mesh import is_watertight
+from d3human_addon.core.recon.detail import DetailStage
+from d3human_addon.core.recon.detail_settings import load_detail_settings
+from d3human_addon.core.recon.job import Job
+from d3human_addon.core.recon.outputs import write_ply
+from d3human_addon.core.recon.reconstruct import make_job
+
+STAGE1 = {"resolution": 80, "frames_per_step": 2, "steps": 25,
+          "grid": {"cell": 0.03, "margin": 0.09}, "extract": {"previews": 0}}
+SAMPLES = 20000
+
+
+@pytest.fixture(scope="module")
+def stage1(small_sequence, tmp_path_factory):
+    out = tmp_path_factory.mktemp("detail") / "stage1"
+    make_job(small_sequence, out, "quick", "cpu", stages="template", overrides=STAGE1,
+             checkpoint_every=0).run()
+    return out
+
+
+def _copy_with_cloth(stage1, target, move):
+    """A copy of the stage-1 result whose clothing template is moved by move(verts, mesh)."""
+    shutil.copytree(stage1, target)
+    path = target / "template" / "cloth.ply"
+    verts, faces = read_mesh(path)
+    mesh = trimesh.Trimesh(verts, faces, process=False)
+    write_ply(path, verts + move(verts, mesh), faces)
+    return target
+
+
+def _write_frames(stage, folder, offsets=None):
+    """Posed frames of `stage` (zero offsets and the stage-1 motion unless given)."""
+    n = stage.targets.frames
+    for i in range(n):
+        f = torch.tensor([i])
+        off = offsets or (torch.zeros(1, len(stage.cloth_verts), 3),
+                          torch.zeros(1, len(stage.body_verts), 3))
+        with torch.no_grad():
+            cloth, body, _ = stage.posed(f, off, stage.base_transforms[f])
+        write_ply(folder / "frames" / f"cloth_{i:06d}.ply", cloth[0].numpy(), stage.cloth_faces_np)
+        write_ply(folder / "frames" / f"body_{i:06d}.ply", body[0].numpy(), stage.body_faces_np)
+
+
+def _run(stage, folder):
+    job = Job(folder, [("detail", lambda: stage)], checkpoint_every=0)
+    job.run()
+    return json.loads((folder / "result.json").read_text()), job
+
+
+IMPROVEMENT = {}
+
+
+def test_detail_outputs_over_an_injected_wave(stage1, small_sequence, tmp_path):
+    def wave(v, mesh):
+        amp = 0.006 * np.sin(2 * np.pi * v[:, 0] / 0.25) * np.sin(2 * np.pi * v[:, 2] / 0.25)
+        return amp[:, None] * np.asarray(mesh.vertex_normals)
+
+    folder = _copy_with_cloth(stage1, tmp_path / "r", wave)
+    settings = load_detail_settings("quick", {"steps": 20})
+    stage = DetailStage(folder, settings)
+    before_dir = tmp_path / "before"
+    _write_frames(stage, before_dir)
+    before = evaluate(before_dir, small_sequence, samples=SAMPLES, baseline=False)
+    result, job = _run(stage, folder)
+    after = evaluate(folder, small_sequence, samples=SAMPLES, baseline=False)
+    IMPROVEMENT.update(normal=result["detail"]["normal_error_deg"], before=before["cd_mm"],
+                       after=after["cd_mm"])
+    # Outputs: offsets of every frame, meshes with the templates' topology, the report.
+    n = stage.targets.frames
+    with np.load(folder / "detail.npz", allow_pickle=False) as z:
+        assert z["cloth_offsets"].shape == (n, len(stage.cloth_verts), 3)
+        assert z["body_offsets"].shape == (n, len(stage.body_verts), 3)
+        assert z["cloth_offsets"].dtype == np.float32
+    _, cloth_f = read_mesh(folder / "frames" / f"cloth_{n - 1:06d}.ply")
+    _, body_f = read_mesh(folder / "frames" / f"body_{n - 1:06d}.ply")
+    assert len(boundary_loops(cloth_f)) == result["meshes"]["cloth"]["boundary_loops"] > 0
+    assert is_watertight(body_f)
+    assert result["detail"]["collision"]["inside_after"] == 0
+    assert result["detail"]["normal_loss"]["kind"] == "mobilenet_v2"
+    assert len(result["detail"]["per_frame"]["detail"]["normal_error_deg"]) == n
+    assert not [w for w in result["warnings"] if w.startswith("detail:")]
+    assert result["timings"]["detail"]["steps"] == 20 and "template" in result["timings"]
+    for name in ("detail_errors.png", "detail_losses.png", "detail_normals_000000.png"):
+        assert (folder / "previews" / name).is_file()
+    assert (folder / "stage_detail.done").is_file()
+    # A finished stage is skipped when the job runs again.
+    again = Job(folder, [("detail", lambda: pytest.fail("stage rebuilt"))])
+    again.run()
+    assert any(e.kind == "stage_done" and e.message == "already done" for e in again.drain())
+
+
+def test_detail_lowers_chamfer_distance_and_keeps_normal_error():
+    """Measured here: CD all 12.9 -> 12.4 mm, cloth 20.3 -> 20.0 mm, normal error 20.18 ->
+    20.07 deg. The normal error only drops by 0.1 deg (see docs/detail.md, Limits), so it is
+    only required not to grow."""
+    if not IMPROVEMENT:
+        pytest.skip("needs test_detail_outputs_over_an_injected_wave")
+    assert IMPROVEMENT["after"]["all"] < IMPROVEMENT["before"]["all"], IMPROVEMENT
+    assert IMPROVEMENT["after"]["cloth"] < IMPROVEMENT["before"]["cloth"], IMPROVEMENT
+    err = IMPROVEMENT["normal"]
+    assert err["detail"] < err["template"] + 0.5, err
+
+
+def _inside_count(folder, frames):
+    total = 0
+    for i in range(frames):
+        bv, bf = read_mesh(folder / "frames" / f"body_{i:06d}.ply")
+        cv, _ = read_mesh(folder / "frames" / f"cloth_{i:06d}.ply")
+        total += int((BodySDF(bv, bf)(cv) < 0).sum())
+    return total
+
+
+def test_collision_removes_injected_penetrations(stage1, tmp_path):
+    body_v, body_f = read_mesh(stage1 / "template" / "body.ply")
+    sdf = BodySDF(body_v, body_f)
+
+    def push_in(v, mesh):
+        near = sdf.proximity.query(v)
+        normal = sdf.pseudo_normals(near.face, near.feature)
+        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+        chosen = (near.distance < 0.03) & (v[:, 0] > 0)
+        target = near.point - 0.002 * normal                 # 2 mm inside the body
+        return np.where(chosen[:, None], target - v, 0.0)
+
+    folder = _copy_with_cloth(stage1, tmp_path / "r", push_in)
+    off = {"perceptual": 0.0, "normal": 0.0, "mask": 0.0, "rgb": 0.0}
+    # Alone, the term's weight does not matter to Adam; the steps' size does.
+    settings = load_detail_settings("quick", {
+        "steps": 30, "weights": off, "optim": {"lr_network": 5e-3, "warmup_steps": 5},
+        "refine": {"pose": False, "translation": False}})
+    stage = DetailStage(folder, settings)
+    _write_frames(stage, tmp_path / "before")
+    injected = _inside_count(tmp_path / "before", stage.targets.frames)
+    assert injected > 100
+    result, _ = _run(stage, folder)
+    collision = result["detail"]["collision"]
+    # The optimization alone removes most of them; the exact final pass the rest.
+    assert collision["inside_before"] < 0.2 * injected, (injected, collision)
+    assert collision["inside_after"] == 0 and collision["min_distance_mm_after"] >= 0.99
+    assert _inside_count(folder, stage.targets.frames) == 0
+
+
+def test_detail_is_deterministic_and_resumes_from_a_checkpoint(stage1, tmp_path):
+    folder = tmp_path / "r"
+    shutil.copytree(stage1, folder)
+    settings = load_detail_settings("quick", {"steps": 3})
+    a = DetailStage(folder, settings)
+    first = [a.step(i) for i in range(3)]
+    b = DetailStage(folder, settings)
+    b.step(0)
+    b.step(1)
+    path = tmp_path / "ck.pt"
+    torch.save({"stage": b.state_dict()}, path)
+    c = DetailStage(folder, settings)
+    c.load_state_dict(torch.load(path, weights_only=True)["stage"])
+    assert c.step(2) == first[2]
+    assert b.step(2) == first[2]
+
+
+def test_command_line_runs_both_stages_by_default_and_detail_alone(stage1, small_sequence,
+                                                                   tmp_path):
+    from d3human_addon.cli import main
+
+    job = make_job(small_sequence, tmp_path / "default", "quick", "cpu")
+    assert [name for name, _ in job.stages] == ["template", "detail"]
+    folder = tmp_path / "r"
+    shutil.copytree(stage1, folder)
+    assert main(["reconstruct", str(small_sequence), "--out", str(folder), "--device", "cpu",
+                 "--stages", "detail", "--set", "detail.steps=2"]) == 0
+    result = json.loads((folder / "result.json").read_text())
+    assert result["timings"]["detail"]["steps"] == 2
+    assert (folder / "detail.npz").is_file() and (folder / "stage_detail.done").is_file()

@@ -1,0 +1,147 @@
+"""Stage-2 building blocks against independent truth: deformation MLPs, regularizers (and
+their independence of the mesh resolution), collision distances, label masks, settings."""
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from d3human_addon.core.body.sdf import BodySDF
+from d3human_addon.core.errors import ConfigError
+from d3human_addon.core.recon import detail_losses as D
+from d3human_addon.core.recon.deform import DetailModel, positional_encoding
+from d3human_addon.core.recon.detail import frame_schedule
+from d3human_addon.core.recon.detail_settings import load_detail_settings
+from d3human_addon.core.render.camera import Camera
+from d3human_addon.core.render.shading import rasterize_mesh
+
+
+def _sphere(subdivisions: int, radius: float = 0.1):
+    mesh = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
+    return (torch.tensor(mesh.vertices, dtype=torch.float32),
+            torch.tensor(mesh.faces, dtype=torch.int64))
+
+
+def test_positional_encoding_layout():
+    x = torch.tensor([[0.5, -0.25, 0.0]])
+    e = positional_encoding(x, 2)
+    assert e.shape == (1, 15)
+    torch.testing.assert_close(e[0, :3], x[0])
+    torch.testing.assert_close(e[0, 3:6], torch.sin(torch.pi * x[0]))
+    torch.testing.assert_close(e[0, 12:15], torch.cos(2 * torch.pi * x[0]))
+
+
+def test_detail_model_starts_near_zero_and_is_bounded():
+    cloth, _ = _sphere(2)
+    body, _ = _sphere(1, 0.08)
+    model = DetailModel(cloth, body, frames=5, frequencies=4, latent_dim=8, width=32,
+                        layers=2, max_offset=0.01, seed=3)
+    oc, ob = model.offsets(torch.tensor([0, 4]))
+    assert oc.shape == (2, len(cloth), 3) and ob.shape == (2, len(body), 3)
+    assert float(oc.detach().abs().max()) < 1e-4 and float(ob.detach().abs().max()) < 1e-4
+    with torch.no_grad():
+        model.cloth.out.bias.fill_(100.0)
+    assert float(model.offsets(torch.tensor([1]))[0].detach().abs().max()) <= 0.01 + 1e-7
+    # Separate parameters for clothing and body; the same seed gives the same network.
+    assert model.cloth.out.weight.data_ptr() != model.body.out.weight.data_ptr()
+    again = DetailModel(cloth, body, 5, 4, 8, 32, 2, 0.01, seed=3)
+    torch.testing.assert_close(again.body_codes, model.body_codes)
+
+
+def test_frame_schedule_covers_every_frame_equally():
+    s = frame_schedule(7, 21, 2, seed=1)
+    assert s.shape == (21, 2)
+    counts = torch.bincount(s.reshape(-1), minlength=7)
+    assert int(counts.min()) == 6 and int(counts.max()) == 6
+    torch.testing.assert_close(s, frame_schedule(7, 21, 2, seed=1))
+
+
+def test_normal_consistency_is_resolution_independent():
+    values = []
+    for sub in (3, 4):
+        v, f = _sphere(sub)
+        topo = D.MeshTopology.of(v, f)
+        assert topo.face_pairs.shape[0] == f.shape[0] * 3 // 2   # closed: every edge interior
+        values.append(float(D.normal_consistency_loss(v, f, topo)))
+    # Adjacent equilateral faces on a sphere turn by (h / sqrt 3) / r, so 1 - cos is about
+    # h^2 / (6 r^2): times (ref / h)^2 that is ref^2 / (6 r^2) = 0.00167 at every resolution.
+    assert values[0] == pytest.approx(values[1], rel=0.05)
+    assert values[1] == pytest.approx(0.01 ** 2 / (6 * 0.1 ** 2), rel=0.1)
+    flat_v = torch.tensor([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=torch.float32)
+    flat_f = torch.tensor([[0, 1, 2], [0, 2, 3]])
+    topo = D.MeshTopology.of(flat_v, flat_f)
+    assert topo.face_pairs.shape[0] == 1
+    assert float(D.normal_consistency_loss(flat_v, flat_f, topo)) == pytest.approx(0, abs=1e-7)
+
+
+def test_laplacian_is_resolution_independent_and_zero_for_affine_offsets():
+    values = []
+    for sub in (3, 4):
+        v, f = _sphere(sub)
+        topo = D.MeshTopology.of(v, f)
+        smooth = 0.002 * torch.sin(v[:, :1] * 30.0).expand(-1, 3)
+        values.append(float(D.laplacian_loss(smooth, topo)))
+        shift = torch.tensor([0.003, -0.001, 0.002]).expand_as(v)
+        assert float(D.laplacian_loss(shift, topo)) == pytest.approx(0.0, abs=1e-9)
+    assert values[0] == pytest.approx(values[1], rel=0.35)
+
+
+def test_collision_distance_matches_exact_sdf():
+    v, f = _sphere(4)
+    normals = torch.nn.functional.normalize(v, dim=-1)
+    gen = torch.Generator().manual_seed(0)
+    dirs = torch.nn.functional.normalize(torch.randn(200, 3, generator=gen), dim=-1)
+    radii = 0.1 + torch.rand(200, 1, generator=gen) * 0.02 - 0.01
+    points = dirs * radii
+    d = D.collision_distance(points[None], v[None], normals[None])[0]
+    exact = torch.from_numpy(BodySDF(v.numpy(), f.numpy())(points.numpy())).float()
+    assert float((d - exact).abs().max()) < 5e-4          # metres: the flat-patch error
+    assert bool(((d < 0) == (exact < 0))[exact.abs() > 5e-4].all())
+    loss = D.collision_loss(torch.tensor([[0.01, 0.005, 0.0, -0.005]]), 0.005)
+    assert float(loss) == pytest.approx((0 + 0 + 1 + 8) / 4)
+
+
+def test_label_silhouettes_are_occlusion_aware():
+    # A clothing square in front of (closer than) a larger body square, seen head-on.
+    body = torch.tensor([[-1, -1, 3.0], [1, -1, 3.0], [1, 1, 3.0], [-1, 1, 3.0]])
+    cloth = torch.tensor([[-0.4, -0.4, 2.0], [0.43, -0.4, 2.0], [0.43, 0.4, 2.0],
+                          [-0.4, 0.4, 2.0]], requires_grad=True)
+    quad = torch.tensor([[0, 1, 2], [0, 2, 3]])
+    faces = torch.cat([quad, quad + 4])
+    K = torch.tensor([[20.0, 0, 15.5], [0, 20.0, 15.5], [0, 0, 1]])
+    camera = Camera(K[None], torch.eye(4)[None], 32, 32)
+    verts = torch.cat([body, cloth])[None]
+    frags = rasterize_mesh(camera, verts, faces)
+    flag = torch.cat([torch.zeros(4, 1), torch.ones(4, 1)])
+    img = frags.rasterizer.interpolate(flag[None], frags.rast, frags.faces)[..., 0]
+    person, cloth_img = D.label_silhouettes(frags, img)
+    person, cloth_img, cloth_graph = person.detach(), cloth_img.detach(), cloth_img
+    # Clothing's right edge at u = 20 * 0.43 / 2 + 15.5 = 19.8, the body's at 22.2: column 21
+    # is body only; column 20 is 30% covered by the clothing's edge (antialiased).
+    assert float(cloth_img[0, 16, 16]) == 1.0 and float(cloth_img[0, 16, 21]) == 0.0
+    assert float(person[0, 16, 21]) == 1.0 and float(person[0, 16, 25]) == 0.0
+    assert float(cloth_img[0, 16, 20]) == pytest.approx(0.3, abs=0.02)
+    cloth_graph.sum().backward()
+    assert cloth.grad is not None and float(cloth.grad.abs().sum()) > 0
+
+
+def test_temporal_smoothness_ignores_constant_velocity():
+    t = torch.arange(6, dtype=torch.float32)[:, None, None]
+    linear = torch.cat([t * 0.01, t * -0.02, t * 0 + 1], -1).expand(6, 4, 3)
+    assert float(D.temporal_smoothness(linear, 0.002)) == pytest.approx(0.0, abs=1e-8)
+    jitter = linear.clone()
+    jitter[3] += 0.002
+    assert float(D.temporal_smoothness(jitter, 0.002)) > 0.5
+
+
+def test_detail_settings():
+    quick = load_detail_settings("quick")
+    assert quick.resolution == 0 and quick.collision.epsilon == 0.005
+    s = load_detail_settings("standard", {"steps": 7, "weights": {"collision": 2}})
+    assert s.steps == 7 and s.weights.collision == 2.0 and s.network.width == 128
+    with pytest.raises(ConfigError, match="unknown setting"):
+        load_detail_settings("quick", {"weights": {"colision": 1}})
+    with pytest.raises(ConfigError, match="unknown profile"):
+        load_detail_settings("fast")
+    with pytest.raises(ConfigError, match="resolve"):
+        load_detail_settings("quick", {"collision": {"resolve": 0.01}})
