@@ -1,6 +1,7 @@
 """The layering rules of docs/architecture.md, checked on the real import graph."""
 
 import pkgutil
+from pathlib import Path
 import tempfile
 
 from tests.helpers import ROOT, run_python
@@ -64,3 +65,14 @@ def test_blender_side_registers_without_torch():
                         env={"BLENDER_USER_RESOURCES": tempfile.mkdtemp()})
     assert result.returncode == 0, result.stderr
     assert "ok" in result.stdout
+
+
+def test_the_add_on_installs_the_same_pins_as_the_setup():
+    """The add-on's "Install dependencies" and `make` install the same --no-deps packages."""
+    from d3human_addon import dependencies
+
+    lines = Path(ROOT, "requirements-nodeps.txt").read_text().splitlines()
+    pins = [line.strip() for line in lines if line.strip() and not line.startswith("#")]
+    assert pins == dependencies.NO_DEPS_REQUIREMENTS
+    commands = dependencies.install_commands("/site")
+    assert commands[1][-len(pins) - 1:] == ["--no-deps", *pins]

@@ -59,13 +59,26 @@ def umeyama(source: np.ndarray, target: np.ndarray, with_scale: bool = True) -> 
     return Similarity(scale, rotation, mu_t - scale * rotation @ mu_s)
 
 
+def _matched_moments(source: np.ndarray, target: np.ndarray) -> Similarity:
+    """No rotation; the scale and translation that match centroids and RMS radii."""
+    mu_s, mu_t = source.mean(0), target.mean(0)
+    radius_s = np.sqrt(((source - mu_s) ** 2).sum(1).mean())
+    radius_t = np.sqrt(((target - mu_t) ** 2).sum(1).mean())
+    scale = float(radius_t / radius_s) if radius_s > 0 else 1.0
+    return Similarity(scale, np.eye(3), mu_t - scale * mu_s)
+
+
 def icp_similarity(source_verts: np.ndarray, source_faces: np.ndarray,
-                   target: MeshProximity, samples: int = 20_000, iterations: int = 40,
+                   target: MeshProximity, samples: int = 20_000, iterations: int = 100,
                    seed: int = 0, trim: float = 0.9) -> Similarity:
     """Align a source mesh to a target surface by point-to-surface ICP with scale.
 
-    Each iteration matches source samples to their closest target points, drops the worst
-    (1 - trim) fraction (parts the target does not have), and solves Umeyama.
+    ICP starts from matched area-weighted centroids and sizes (RMS distance to the centroid),
+    so a result in its own world (e.g. `prepare`'s camera-centred one, metres away and a
+    different size) is brought near before closest points are trusted; from the identity,
+    ICP there collapses onto a small part of the target. Each iteration matches source
+    samples to their closest target points, drops the worst (1 - trim) fraction (parts the
+    target does not have), and solves Umeyama.
     Args:
         source_verts: (V, 3) float, metres; source_faces: (F, 3) int.
         target: proximity index of the ground-truth surface.
@@ -74,8 +87,9 @@ def icp_similarity(source_verts: np.ndarray, source_faces: np.ndarray,
     """
     rng = np.random.default_rng(seed)
     points, _ = sample_surface(source_verts, source_faces, samples, rng)
-    total = Similarity.identity()
-    moved = points
+    target_points, _ = sample_surface(target.verts, target.faces, samples, rng)
+    total = _matched_moments(points, target_points)
+    moved = total.apply(points)
     for _ in range(iterations):
         closest, dist, _, _ = target.query(moved)
         keep = dist <= np.quantile(dist, trim)

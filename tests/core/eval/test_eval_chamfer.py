@@ -1,6 +1,7 @@
 """Chamfer metrics and alignment on analytic cases."""
 
 import numpy as np
+import pytest
 import trimesh
 
 from d3human_addon.core.eval.align import Similarity, icp_similarity, umeyama
@@ -73,14 +74,23 @@ def test_umeyama_recovers_a_similarity():
     assert np.allclose(fit.translation, truth.translation, atol=1e-9)
 
 
-def test_icp_undoes_a_small_misalignment():
-    # An asymmetric shape (a box with a bump) so the alignment is unique.
+def _box_with_bump():
+    """An asymmetric shape (a box with a bump) so the alignment is unique."""
     box = trimesh.creation.box([0.4, 0.2, 0.8])
     bump = trimesh.creation.icosphere(2, 0.08)
     bump.apply_translation([0.2, 0.0, 0.3])
-    mesh = trimesh.util.concatenate([box.subdivide().subdivide(), bump])
+    return trimesh.util.concatenate([box.subdivide().subdivide(), bump])
+
+
+@pytest.mark.parametrize("angle, scale, shift", [
+    (4, 1.03, [0.01, -0.008, 0.012]),
+    # A result in its own world: metres away and a third smaller (prepare's camera-centred
+    # world against the synthetic one); ICP from the identity collapses here.
+    (8, 0.6, [0.4, -0.3, 3.0])])
+def test_icp_undoes_a_misalignment(angle, scale, shift):
+    mesh = _box_with_bump()
     rng = np.random.default_rng(1)
-    wrong = random_similarity(rng, 4, 1.03, [0.01, -0.008, 0.012])
+    wrong = random_similarity(rng, angle, scale, shift)
     moved = wrong.apply(mesh.vertices)
     fit = icp_similarity(moved, mesh.faces, MeshProximity(mesh.vertices, mesh.faces), samples=5000)
     back = fit.apply(moved)

@@ -1,0 +1,91 @@
+"""Scoring a prepared sequence against a synthetic one's ground truth (tests and bench).
+
+Only `d3human synth` sequences have the truth: masks/ (exact labels) and
+ground_truth/motion.npz (exact anny motion). The prepared sequence is compared frame by
+frame through sequence.json's record of the source frames it kept.
+- person IoU: labels > 0 vs the true labels > 0; clothing IoU: labels == 2 vs == 2;
+- joint error: the heads of `EVAL_BONES` of the fitted and the true anny bodies after one
+  similarity transform (Umeyama) over all frames and joints, so that the unknown scale,
+  placement and camera focal length of a monocular fit are not counted; millimetres.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..body import load_body_model, load_motion
+from ..eval.align import umeyama
+from ..io import layout as L
+from ..io.pixels import resize_labels
+
+EVAL_BONES = ("root", "spine03", "spine01", "neck01", "head",
+              "upperarm01.L", "upperarm01.R", "lowerarm01.L", "lowerarm01.R",
+              "wrist.L", "wrist.R", "upperleg01.L", "upperleg01.R",
+              "lowerleg01.L", "lowerleg01.R", "foot.L", "foot.R")
+
+
+def kept_source_frames(prepared: Path) -> list[int]:
+    """Source (video) frame index of every frame of a prepared sequence."""
+    meta = L.read_json(Path(prepared) / L.SEQUENCE_JSON)
+    record = meta.get("import", {})
+    kept = record.get("prepare", {}).get("source_frames_kept")
+    if kept is None:
+        src = record.get("source_frames", {"start": 0, "step": 1})
+        kept = [src["start"] + i * src["step"] for i in range(meta["frames"])]
+    return [int(k) for k in kept]
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    union = np.logical_or(a, b).sum()
+    return float(np.logical_and(a, b).sum() / union) if union else 1.0
+
+
+def mask_scores(prepared: Path, truth: Path) -> dict[str, float]:
+    """Mean person IoU, clothing IoU and body IoU over the prepared frames."""
+    prepared, truth = Path(prepared), Path(truth)
+    person, cloth, body = [], [], []
+    for i, src in enumerate(kept_source_frames(prepared)):
+        ours = L.read_image(prepared / L.MASKS / L.frame_name(i))
+        gt = L.read_image(truth / L.MASKS / L.frame_name(src))
+        if ours.shape != gt.shape:
+            ours = resize_labels(ours, (gt.shape[1], gt.shape[0]))
+        person.append(_iou(ours > 0, gt > 0))
+        cloth.append(_iou(ours == 2, gt == 2))
+        body.append(_iou(ours == 1, gt == 1))
+    return {"person_iou": float(np.mean(person)), "cloth_iou": float(np.mean(cloth)),
+            "body_iou": float(np.mean(body)), "min_person_iou": float(np.min(person)),
+            "min_cloth_iou": float(np.min(cloth))}
+
+
+def joints_of(motion: dict, body, bones) -> np.ndarray:
+    """(N, K, 3) float64 posed bone heads of an anny motion dict."""
+    with torch.no_grad():
+        out = body.forward(**body.params_from_motion(motion))
+    return out.joints[:, bones].double().numpy()
+
+
+def joint_error(prepared: Path, truth: Path) -> dict[str, float]:
+    """Mean / per-joint 3D joint error (mm) after one similarity over the sequence."""
+    body = load_body_model("anny")
+    bones = torch.tensor([body.bone_names.index(b) for b in EVAL_BONES])
+    ours = joints_of(load_motion(Path(prepared) / L.MOTION_NPZ), body, bones)
+    gt = joints_of(load_motion(Path(truth) / "ground_truth" / L.MOTION_NPZ), body, bones)
+    gt = gt[kept_source_frames(prepared)]
+    sim = umeyama(ours.reshape(-1, 3), gt.reshape(-1, 3))
+    err = np.linalg.norm(sim.apply(ours.reshape(-1, 3)) - gt.reshape(-1, 3), axis=1)
+    err = err.reshape(ours.shape[:2]) * 1000.0
+    return {"joint_error_mm": float(err.mean()),
+            "max_frame_joint_error_mm": float(err.mean(1).max()),
+            "scale": float(sim.scale),
+            "per_joint_mm": {b: round(float(e), 1) for b, e in zip(EVAL_BONES, err.mean(0))}}
+
+
+def score(prepared: str | Path, truth: str | Path) -> dict:
+    """mask_scores and joint_error of a prepared sequence against a synthetic one."""
+    return {**mask_scores(Path(prepared), Path(truth)), **joint_error(Path(prepared), Path(truth))}
+
+
+__all__ = ["EVAL_BONES", "score", "mask_scores", "joint_error", "kept_source_frames"]
