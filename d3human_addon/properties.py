@@ -17,8 +17,19 @@ class D3HumanSceneSettings(bpy.types.PropertyGroup):
         name="Result", description="Result folder written by the reconstruction",
         subtype='DIR_PATH', default="")
     profile: EnumProperty(name="Profile", items=PROFILES, default="quick")
-    stages: StringProperty(name="Stages", default="template",
+    stages: StringProperty(name="Stages", default="template,detail",
                            description="Comma-separated stages to run")
+    device: EnumProperty(
+        name="Device", description="Where this reconstruction runs",
+        items=[("PREFERENCES", "Preferences", "The device chosen in the add-on preferences"),
+               ("auto", "Auto", "CUDA when available, else CPU"),
+               ("cpu", "CPU", "Always the CPU"),
+               ("cuda", "CUDA", "An NVIDIA GPU (fails clearly when none is available)")],
+        default="PREFERENCES")
+    overrides: StringProperty(
+        name="Settings", default="",
+        description="Overrides of the profile's settings, space-separated KEY=VALUE as in "
+                    "'d3human reconstruct --set' (e.g. steps=300 detail.steps=100)")
     texture_size: EnumProperty(
         name="Texture", description="Size of the albedo textures baked from the input "
         "frames when the scene is built (None keeps flat colours)",

@@ -15,20 +15,27 @@ from .base import HardenedOperator
 POLL_INTERVAL_S = 0.25
 
 # The running job lives here, not on the scene: bpy properties cannot hold Python objects.
-_state = {"job": None}
+# One job at a time (a reconstruction or a prepare); `on_done` is what its "done" updates.
+_state = {"job": None, "on_done": None}
 
 
 def _settings(scene=None):
     return (scene or bpy.context.scene).d3human
 
 
-def apply_event(settings, event) -> None:
-    """Mirror one Job event into the scene settings the panel draws."""
+def _result_done(settings, event) -> None:
+    settings.result_dir = event.path
+
+
+def apply_event(settings, event, on_done=None) -> None:
+    """Mirror one Job event into the scene settings the panel draws; `on_done(settings,
+    event)` handles "done" (default: the result folder becomes the scene's)."""
     if event.kind == "progress":
         settings.job_stage = event.stage
         settings.job_step, settings.job_total = event.step, event.total
         settings.job_eta_s = event.eta_s or 0.0
-        settings.job_losses = "  ".join(f"{k} {v:.4g}" for k, v in event.losses.items())
+        settings.job_losses = (event.message if not event.losses else
+                               "  ".join(f"{k} {v:.4g}" for k, v in event.losses.items()))
     elif event.kind == "preview" and event.path:
         settings.job_preview = event.path
         image = bpy.data.images.load(event.path, check_existing=True)
@@ -36,8 +43,8 @@ def apply_event(settings, event) -> None:
     elif event.kind == "stage_done":
         settings.job_status = f"stage '{event.stage}' done"
     elif event.kind == "done":
-        settings.job_status = "done"
-        settings.result_dir = event.path
+        settings.job_status = "done" + (f": {event.message}" if event.message else "")
+        (on_done or _result_done)(settings, event)
     elif event.kind == "cancelled":
         settings.job_status = "cancelled (checkpoint kept; Resume continues)"
     elif event.kind == "error":
@@ -59,7 +66,7 @@ def poll_job():
         return None
     settings = _settings()
     for event in job.drain():
-        apply_event(settings, event)
+        apply_event(settings, event, _state["on_done"])
     running = job.running
     settings.job_running = running
     _redraw()
@@ -69,21 +76,24 @@ def poll_job():
     return POLL_INTERVAL_S
 
 
-def start_job(job, scene=None, synchronous: bool | None = None) -> None:
-    """Run `job` in a background thread, or right now when `synchronous` (the default
-    under `blender -b`, where no timer would ever fire)."""
+def start_job(job, scene=None, synchronous: bool | None = None, on_done=None) -> None:
+    """Run `job` (a core `BackgroundTask`: reconstruction Job or PrepareJob) in a background
+    thread, or right now when `synchronous` (the default under `blender -b`, where no timer
+    would ever fire). `on_done(settings, event)`: see `apply_event`."""
     settings = _settings(scene)
     settings.job_error = ""
     settings.job_status = "running"
+    settings.job_losses = ""
     settings.job_step = 0
     if bpy.app.background if synchronous is None else synchronous:
         try:
             job.run()  # raises what the job raised, after emitting its events
         finally:
             for event in job.drain():
-                apply_event(settings, event)
+                apply_event(settings, event, on_done)
             settings.job_running = False
         return
+    _state["on_done"] = on_done
     _state["job"] = job.start()
     settings.job_running = True
     if not bpy.app.timers.is_registered(poll_job):
@@ -104,7 +114,7 @@ class D3HUMAN_OT_reconstruct(HardenedOperator):
     def poll(cls, context):
         settings = context.scene.d3human
         if running_job() is not None:
-            cls.poll_message_set("A reconstruction is already running")
+            cls.poll_message_set("A job is already running")
             return False
         if not settings.sequence_dir or not settings.result_dir:
             cls.poll_message_set("Set the sequence and result folders first")
@@ -121,19 +131,25 @@ class D3HUMAN_OT_reconstruct(HardenedOperator):
             raise RuntimeError("missing Python packages: "
                                + ", ".join(dependencies.missing_modules()))
         from ..core.recon.reconstruct import make_job
+        from ..core.recon.settings import merge_overrides
         from ..preferences import get_preferences
 
         settings = context.scene.d3human
-        prefs = get_preferences()
+        device = settings.device
+        if device == 'PREFERENCES':
+            prefs = get_preferences()
+            device = prefs.device if prefs else "auto"
         job = make_job(bpy.path.abspath(settings.sequence_dir),
                        bpy.path.abspath(settings.result_dir), profile=settings.profile,
-                       device=prefs.device if prefs else "auto", stages=settings.stages)
+                       device=device, stages=settings.stages,
+                       overrides=merge_overrides(settings.overrides.split()))
         start_job(job, context.scene)
         return {'FINISHED'}
 
 
 class D3HUMAN_OT_cancel_reconstruction(HardenedOperator):
-    """Stop the running reconstruction after the current step; its checkpoint is kept"""
+    """Stop the running job after the current step (a reconstruction keeps its checkpoint;
+    a prepare leaves no partial sequence folder)"""
 
     bl_idname = "d3human.cancel_reconstruction"
     bl_label = "Cancel"

@@ -136,4 +136,59 @@ class D3HUMAN_OT_import_part(_SequenceOperator):
         return {'FINISHED'}
 
 
-CLASSES = (D3HUMAN_OT_validate_sequence, D3HUMAN_OT_import_video, D3HUMAN_OT_import_part)
+def _prepared(settings, event) -> None:
+    """A finished prepare: its folder becomes the scene's sequence, validated."""
+    settings.sequence_dir = event.path
+    refresh_validation(settings)
+
+
+class D3HUMAN_OT_prepare_video(HardenedOperator, ImportHelper):
+    """Build the whole sequence folder from a raw video: frames, person and clothing masks,
+    an assumed camera and a body fit (runs in the background; Cancel stops it)"""
+
+    bl_idname = "d3human.prepare_video"
+    bl_label = "Prepare from Video"
+
+    filter_glob: StringProperty(default="*.mp4;*.mov;*.avi;*.mkv;*.webm", options={'HIDDEN'})
+    frames: StringProperty(name="Frames", description="START:STOP:STEP, empty for all",
+                           default="")
+    resolution: IntProperty(name="Long Side", description="Longer image side in pixels "
+                            "(0: the video's, at most 512)", default=0, min=0)
+    fov: FloatProperty(name="Field of View", description="Field of view of the camera "
+                       "across the longer image side, degrees", default=60.0, min=1, max=170)
+    drop_flagged: BoolProperty(name="Drop Flagged Frames", default=False,
+                               description="Leave out the frames the quality report flags "
+                               "instead of failing or keeping them")
+    overwrite: BoolProperty(name="Overwrite", default=False)
+
+    @classmethod
+    def poll(cls, context):
+        from .reconstruct import running_job
+
+        if running_job() is not None:
+            cls.poll_message_set("A job is already running")
+            return False
+        if not context.scene.d3human.sequence_dir:
+            cls.poll_message_set("Set the sequence folder (the output) first")
+            return False
+        return True
+
+    def run(self, context):
+        from ..core.prepare import PrepareSettings
+        from ..core.prepare.job import PrepareJob
+        from .reconstruct import start_job
+
+        frames = _frame_range(self.frames)
+        settings = PrepareSettings(
+            fov_deg=self.fov, resolution=self.resolution or None,
+            frames=(frames.start, frames.stop, frames.step) if frames else (0, None, 1),
+            drop_flagged=self.drop_flagged)
+        job = PrepareJob(bpy.path.abspath(self.filepath),
+                         bpy.path.abspath(context.scene.d3human.sequence_dir), settings,
+                         overwrite=self.overwrite)
+        start_job(job, context.scene, on_done=_prepared)
+        return {'FINISHED'}
+
+
+CLASSES = (D3HUMAN_OT_validate_sequence, D3HUMAN_OT_import_video, D3HUMAN_OT_prepare_video,
+           D3HUMAN_OT_import_part)

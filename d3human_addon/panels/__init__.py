@@ -40,6 +40,23 @@ class D3HUMAN_PT_main(_ReconstructPanel, bpy.types.Panel):
                 col.label(text=line)
 
 
+def _draw_job(layout, settings, with_cancel: bool = False) -> None:
+    """Progress bar, losses or stage message, status and error of the running/last job."""
+    if settings.job_running and settings.job_total:
+        eta = f", {settings.job_eta_s:.0f} s left" if settings.job_eta_s else ""
+        layout.progress(factor=settings.job_step / settings.job_total, type='BAR',
+                        text=f"{settings.job_stage} {settings.job_step}/"
+                             f"{settings.job_total}{eta}")
+        if with_cancel:
+            layout.operator("d3human.cancel_reconstruction", icon='CANCEL')
+    if settings.job_losses:
+        layout.label(text=settings.job_losses)
+    if settings.job_status:
+        layout.label(text=settings.job_status, icon='ERROR' if settings.job_error else 'INFO')
+    if settings.job_error:
+        layout.label(text=settings.job_error)
+
+
 class D3HUMAN_PT_input(_ReconstructPanel, bpy.types.Panel):
     bl_idname = "D3HUMAN_PT_input"
     bl_label = "Input"
@@ -50,6 +67,10 @@ class D3HUMAN_PT_input(_ReconstructPanel, bpy.types.Panel):
         settings = context.scene.d3human
         layout.prop(settings, "sequence_dir")
         col = layout.column(align=True)
+        col.operator("d3human.prepare_video", icon='SHADERFX')
+        if settings.job_stage == "prepare":
+            _draw_job(col, settings, with_cancel=True)
+        col.separator()
         col.operator("d3human.import_video", icon='FILE_MOVIE')
         for kind, text, icon in (("masks", "SAM2 Masks", 'MOD_MASK'),
                                  ("labels", "Label Maps", 'IMAGE_DATA'),
@@ -78,7 +99,9 @@ class D3HUMAN_PT_reconstruct(_ReconstructPanel, bpy.types.Panel):
         settings = context.scene.d3human
         layout.prop(settings, "result_dir")
         layout.prop(settings, "profile")
+        layout.prop(settings, "device")
         layout.prop(settings, "stages")
+        layout.prop(settings, "overrides")
         result = bpy.path.abspath(settings.result_dir)
         resumable = bool(result) and os.path.isdir(result) and any(
             name.startswith("checkpoint_") for name in os.listdir(result))
@@ -86,18 +109,8 @@ class D3HUMAN_PT_reconstruct(_ReconstructPanel, bpy.types.Panel):
         row.operator("d3human.reconstruct", text="Resume" if resumable else "Reconstruct",
                      icon='PLAY')
         row.operator("d3human.cancel_reconstruction", icon='CANCEL')
-        if settings.job_running and settings.job_total:
-            eta = f", {settings.job_eta_s:.0f} s left" if settings.job_eta_s else ""
-            layout.progress(factor=settings.job_step / settings.job_total, type='BAR',
-                            text=f"{settings.job_stage} {settings.job_step}/"
-                                 f"{settings.job_total}{eta}")
-        if settings.job_losses:
-            layout.label(text=settings.job_losses)
-        if settings.job_status:
-            layout.label(text=settings.job_status,
-                         icon='ERROR' if settings.job_error else 'INFO')
-        if settings.job_error:
-            layout.label(text=settings.job_error)
+        if settings.job_stage != "prepare":
+            _draw_job(layout, settings)
         image = bpy.data.images.get(os.path.basename(settings.job_preview)) \
             if settings.job_preview else None
         if image is not None and image.preview is not None:

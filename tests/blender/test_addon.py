@@ -6,7 +6,7 @@ import pytest
 PANELS = ["D3HUMAN_PT_main", "D3HUMAN_PT_input", "D3HUMAN_PT_reconstruct",
           "D3HUMAN_PT_result", "D3HUMAN_PT_cloth_swap"]
 OPERATORS = ["install_dependencies", "check_environment", "validate_sequence", "import_video",
-             "import_part", "reconstruct", "cancel_reconstruction", "build_scene",
+             "prepare_video", "import_part", "reconstruct", "cancel_reconstruction", "build_scene",
              "prepare_cloth", "export", "swap_garment", "apply_motion"]
 
 
@@ -31,6 +31,48 @@ def test_panels_and_operators_exist(addon_module):
     for name in OPERATORS:
         assert operator_exists(name), name
     assert hasattr(bpy.context.scene, "d3human")
+
+
+class LayoutRecorder:
+    """Stands in for the UILayout that only a window has (none in background mode): every
+    property and operator a panel draws must exist, in every state of the job."""
+
+    def __init__(self, calls):
+        self.calls = calls
+
+    def prop(self, data, name, **_):
+        assert name in data.bl_rna.properties, name
+        self.calls.append(("prop", name))
+
+    def operator(self, idname, **_):
+        assert operator_exists(idname.split(".", 1)[1]), idname
+        self.calls.append(("operator", idname))
+        return type("OperatorProperties", (), {})()
+
+    def progress(self, **kw):
+        self.calls.append(("progress", kw.get("text", "")))
+
+    def __getattr__(self, name):  # label, separator, template_icon, row, column, box ...
+        if name in ("row", "column", "box", "split"):
+            return lambda *a, **k: self
+        return lambda *a, **k: self.calls.append((name, k.get("text", "")))
+
+
+@pytest.mark.parametrize("running", [False, True])
+def test_every_panel_draws(addon_module, running):
+    settings = bpy.context.scene.d3human
+    settings.job_running, settings.job_total, settings.job_step = running, 100, 40
+    settings.job_stage, settings.job_status = ("prepare" if running else "template"), "running"
+    calls = []
+    try:
+        for name in PANELS:
+            panel = getattr(bpy.types, name)
+            panel.draw(type("Panel", (), {"layout": LayoutRecorder(calls)})(), bpy.context)
+    finally:
+        settings.job_running, settings.job_stage, settings.job_status = False, "", ""
+    assert ("operator", "d3human.prepare_video") in calls
+    assert ("prop", "device") in calls and ("prop", "overrides") in calls
+    assert any(kind == "progress" for kind, _ in calls) == running
 
 
 def test_register_unregister_three_times_leaves_nothing(addon_module):

@@ -93,3 +93,32 @@ def test_poller_returns_quickly_while_the_job_runs_and_cancel_stops_it(addon_mod
     assert not settings.job_running
     assert settings.job_status.startswith("cancelled")
     assert (tmp_path / "result" / "checkpoint_slow.pt").exists()
+
+
+def test_reconstruct_operator_runs_a_real_job_in_background_mode(addon_module, clean_scene,
+                                                                  tmp_path):
+    """Both stages, CI-sized, through the panel's settings; then the scene is built from it."""
+    import json
+
+    from d3human_addon import cli
+
+    seq, result = tmp_path / "seq", tmp_path / "result"
+    assert cli.main(["synth", str(seq), "--frames", "4", "--resolution", "64",
+                     "--samples", "4"]) == 0
+    settings = bpy.context.scene.d3human
+    settings.sequence_dir, settings.result_dir = str(seq), str(result)
+    settings.device, settings.stages = "cpu", "template,detail"
+    settings.overrides = ("steps=12 resolution=64 frames_per_step=2 grid.cell=0.03 "
+                          "grid.margin=0.09 extract.previews=1 detail.steps=3")
+    assert bpy.ops.d3human.validate_sequence() == {'FINISHED'} and settings.sequence_valid
+    assert bpy.app.background
+    assert bpy.ops.d3human.reconstruct() == {'FINISHED'}   # synchronous under -b
+    assert settings.job_status == "done" and not settings.job_running, settings.job_error
+    assert settings.job_step == settings.job_total == 3    # the last stage's steps
+    report = json.loads((result / "result.json").read_text())
+    assert report["config"]["template"]["steps"] == 12
+    assert report["timings"]["detail"]["steps"] == 3
+    assert (result / "detail.npz").is_file()
+    assert bpy.ops.d3human.build_scene() == {'FINISHED'}
+    kinds = sorted(obj.type for obj in bpy.data.objects)
+    assert "ARMATURE" in kinds and kinds.count("MESH") >= 2
