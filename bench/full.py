@@ -32,7 +32,6 @@ import torch  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from d3human_addon.cli import main as cli_main  # noqa: E402
 from d3human_addon.core.body.sdf import BodySDF  # noqa: E402
 from d3human_addon.core.eval.evaluate import available_frames, evaluate, read_mesh  # noqa: E402
 from d3human_addon.core.geometry.regions import boundary_loops  # noqa: E402
@@ -40,19 +39,10 @@ from d3human_addon.core.recon.detail import DetailStage  # noqa: E402
 from d3human_addon.core.recon.detail_settings import load_detail_settings  # noqa: E402
 from d3human_addon.core.recon.job import Job  # noqa: E402
 from d3human_addon.core.recon.reconstruct import make_job  # noqa: E402
+from sequences import GARMENTS, synth_turn  # noqa: E402  (bench/ is the script's folder)
 
-GARMENTS = ("tshirt-shorts", "longsleeve-pants", "dress")
 CD_LIMIT_MM = 8.0
 MIN_GAIN = 0.10
-
-
-def synth(folder: Path, garment: str, frames: int, resolution: int) -> None:
-    if (folder / "sequence.json").is_file():
-        return
-    code = cli_main(["synth", str(folder), "--garment", garment, "--frames", str(frames),
-                     "--resolution", str(resolution), "--motion", "turn", "--overwrite"])
-    if code != 0:
-        raise SystemExit(f"synth failed for {garment}")
 
 
 def penetration(result: Path) -> tuple[int, int, float]:
@@ -114,7 +104,7 @@ def main() -> None:
     print("|" + "---|" * 16)
     for garment in args.garments.split(","):
         seq = work / f"seq_{garment}_{args.frames}_{args.resolution}"
-        synth(seq, garment, args.frames, args.resolution)
+        synth_turn(seq, garment, args.frames, args.resolution)
         template = work / f"result_{garment}_{args.profile}_{args.device}_template"
         full = work / f"result_{garment}_{args.profile}_{args.device}_full"
         t_template = run_template(seq, template, args.profile, args.device, args.template_steps)

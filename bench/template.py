@@ -28,25 +28,15 @@ import torch  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from d3human_addon.cli import main as cli_main  # noqa: E402
 from d3human_addon.core.eval.evaluate import evaluate  # noqa: E402
 from d3human_addon.core.recon.reconstruct import make_job  # noqa: E402
+from sequences import GARMENTS, synth_turn  # noqa: E402  (bench/ is the script's folder)
 
-GARMENTS = ("tshirt-shorts", "longsleeve-pants", "dress")
 
 
 def peak_rss_mb() -> float:
     """Peak resident memory of this process so far, MiB (Linux reports KiB)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-
-
-def synth(folder: Path, garment: str, frames: int, resolution: int) -> None:
-    if (folder / "sequence.json").is_file():
-        return
-    code = cli_main(["synth", str(folder), "--garment", garment, "--frames", str(frames),
-                     "--resolution", str(resolution), "--motion", "turn", "--overwrite"])
-    if code != 0:
-        raise SystemExit(f"synth failed for {garment}")
 
 
 def reconstruct(seq: Path, out: Path, profile: str, device: str, overrides: dict) -> dict:
@@ -91,7 +81,7 @@ def main() -> None:
     print("|" + "---|" * 18)
     for garment in args.garments.split(","):
         seq = work / f"seq_{garment}_{args.frames}_{args.resolution}"
-        synth(seq, garment, args.frames, args.resolution)
+        synth_turn(seq, garment, args.frames, args.resolution)
         for profile, device in runs:
             out = work / f"result_{garment}_{profile}_{device}"
             row = reconstruct(seq, out, profile, device, overrides)

@@ -30,14 +30,19 @@ from .outputs import _write_png, motion_arrays, write_ply
 
 COLORS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
           (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
-RESOLVE_PASSES = 3
+RESOLVE_PASSES = 8
+PUSH_PASSES = 3
 
 
 def resolve_penetrations(stage, cloth_offsets: torch.Tensor, body_offsets: torch.Tensor,
                          transforms: torch.Tensor, clearance: float) -> dict:
     """Move clothing vertices nearer than `clearance` to the body (exact body SDF, every
-    frame) out to it, along the body's pseudo-normal, editing the canonical offsets in place
-    so that frames stay LBS(template + offsets). Returns counts for result.json."""
+    frame) out, editing the canonical offsets in place so that frames stay LBS(template +
+    offsets). The first passes push each vertex by its missing distance along the nearest
+    body point's pseudo-normal; the vertices still bad are then placed at `clearance` from
+    that point along it: in creases (armpits, crotch) the pseudo-normal is not along the
+    vertex's offset from the point, and a push by the distance can land inside again.
+    Returns counts for result.json."""
     stats = {"inside_before": 0, "closer_than_clearance_before": 0, "min_distance_mm_before":
              None, "inside_after": 0, "min_distance_mm_after": None, "clearance_mm":
              clearance * 1e3}
@@ -70,8 +75,11 @@ def resolve_penetrations(stage, cloth_offsets: torch.Tensor, body_offsets: torch
             bad = np.nonzero(d < clearance)[0]
             if len(bad) == 0 or attempt == RESOLVE_PASSES:
                 break
-            # A tiny extra push, so round-off cannot leave a vertex just under the clearance.
-            move = (clearance - d[bad] + 1e-5)[:, None] * normal[bad]
+            # A tiny extra margin, so round-off cannot leave a vertex just under the clearance.
+            if attempt < PUSH_PASSES:
+                move = (clearance - d[bad] + 1e-5)[:, None] * normal[bad]
+            else:
+                move = near.point[bad] + (clearance + 1e-5) * normal[bad] - pts[bad]
             move = torch.from_numpy(move).float().to(cloth_offsets.device)
             idx = torch.from_numpy(bad).to(cloth_offsets.device)
             canon = torch.linalg.solve(blend[idx], move[..., None])[..., 0]
