@@ -89,25 +89,27 @@ def _depth_keys(zw: torch.Tensor, face: torch.Tensor) -> torch.Tensor:
     return ((bits.long() + (1 << 31)) << _ID_BITS) | face
 
 
-def _rasterize_tiles(zbuf, planes, boxes, tri, F, H, W, size, max_candidates):
+def _rasterize_tiles(zbuf, planes, boxes, tri, F, H, W, size, max_candidates, dtype):
     """Triangles whose box fits in size x size pixels: test a dense grid, no per-candidate gathers.
 
     Planes are evaluated incrementally from each box's corner pixel (value = origin + dx * step_x
     + dy * step_y, fused multiply-adds) on an (S, 4, T) layout: every op runs along the long
     triangle axis with per-triangle coefficients broadcast over the S = size^2 tile offsets.
+    The origin is computed in the planes' float64 and the grid in `dtype`: relative to the box
+    corner every term is of order one, so float32 loses nothing that matters there.
     """
     HW, S = H * W, size * size
     offs = torch.arange(S, device=planes.device)
     dxi, dyi = (offs % size)[:, None], (offs // size)[:, None]         # (S, 1)
-    dx, dy = dxi.to(planes.dtype)[:, :, None], dyi.to(planes.dtype)[:, :, None]
+    dx, dy = dxi.to(dtype)[:, :, None], dyi.to(dtype)[:, :, None]
     step = max(1, max_candidates // S)
     for s in range(0, tri.shape[0], step):
         pl, bx, t = planes[s:s + step], boxes[s:s + step], tri[s:s + step]
         x0 = bx[:, 0].to(pl.dtype) * (2.0 / W) + (1.0 / W - 1.0)
         y0 = bx[:, 1].to(pl.dtype) * (2.0 / H) + (1.0 / H - 1.0)
-        origin = (pl[:, 2] + pl[:, 0] * x0[:, None] + pl[:, 1] * y0[:, None]).T.contiguous()  # (4, T)
-        val = torch.addcmul(origin, dx, (pl[:, 0] * (2.0 / W)).T.contiguous())
-        val.addcmul_(dy, (pl[:, 1] * (2.0 / H)).T.contiguous())        # (S, 4, T)
+        origin = (pl[:, 2] + pl[:, 0] * x0[:, None] + pl[:, 1] * y0[:, None]).T.to(dtype)  # (4, T)
+        val = torch.addcmul(origin.contiguous(), dx, (pl[:, 0] * (2.0 / W)).T.to(dtype).contiguous())
+        val.addcmul_(dy, (pl[:, 1] * (2.0 / H)).T.to(dtype).contiguous())   # (S, 4, T)
         zw = val[:, 3]
         inside = torch.minimum(torch.minimum(val[:, 0], val[:, 1]), val[:, 2]) >= 0
         inside &= zw.abs() <= 1.0
@@ -165,14 +167,17 @@ def visible_faces(clip: torch.Tensor, faces: torch.Tensor, H: int, W: int,
     with torch.no_grad():
         F = faces.shape[0]
         zbuf = torch.full((clip.shape[0] * H * W,), _EMPTY, dtype=torch.int64, device=clip.device)
-        planes, boxes, tri = _triangle_setup(clip.detach(), faces, H, W)
+        # The plane coefficients divide by the triangle's determinant, tiny for the small
+        # triangles of a fine mesh: in float32 their error let ~1% of a body's pixels fall
+        # through to faces behind (cracks between adjacent triangles). Set up in float64.
+        planes, boxes, tri = _triangle_setup(clip.detach().double(), faces, H, W)
         extent = torch.maximum(boxes[:, 2], boxes[:, 3])
         lower = 0
         for size in _TILE_SIZES:
             sel = where_true((extent > lower) & (extent <= size))
             if sel.numel():
                 _rasterize_tiles(zbuf, take(planes, sel), take(boxes, sel), take(tri, sel), F, H, W,
-                                 size, max_candidates)
+                                 size, max_candidates, clip.dtype)
             lower = size
         sel = where_true(extent > lower)
         if sel.numel():

@@ -141,3 +141,26 @@ def test_invalid_input_raises_actionable_errors():
     if not torch.cuda.is_available():
         with pytest.raises((ConfigError, InputError)):
             rasterize(clip, torch.tensor([[0, 1, 2]]), (4, 4), backend="nvdiffrast")
+
+
+def test_a_fine_closed_mesh_has_no_cracks_in_float32():
+    """A closed sphere of 82k small faces: inside its outline every pixel shows a face turned
+    towards the camera. In float32 plane set-up the determinant's rounding let pixels fall
+    through between adjacent triangles to the far side (16 of ~10k here)."""
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=6, radius=0.3)
+    verts = torch.tensor(sphere.vertices, dtype=torch.float32)
+    faces = torch.tensor(sphere.faces, dtype=torch.int64)
+    depth = verts[:, 2] + 2.0            # camera 2 m in front of the centre, looking along +z
+    near, far = 0.1, 10.0
+    clip = torch.stack([3.0 * verts[:, 0], 3.0 * verts[:, 1],
+                        depth * (far + near) / (far - near) - 2 * far * near / (far - near),
+                        depth], -1)[None]
+    face = rasterize(clip, faces, (256, 256), backend="torch")[0, ..., 3].long() - 1
+    seen = face[face >= 0]
+    normals = torch.tensor(sphere.face_normals, dtype=torch.float32)[seen]
+    towards = torch.tensor(sphere.triangles_center, dtype=torch.float32)[seen] - torch.tensor(
+        [0.0, 0.0, -2.0])
+    assert seen.numel() > 10000
+    assert int(((normals * towards).sum(-1) > 0).sum()) == 0
