@@ -52,3 +52,28 @@ def test_blender_camera_matches_opencv_projection(clean_scene, size, K):
                                      objects.ensure_collection("camera-test"))
     got = project_with_blender(obj, points)
     assert np.abs(got - expected).max() < 1e-3
+
+
+def test_per_frame_cameras_animate_position_rotation_and_focal(clean_scene):
+    """A moving, zooming camera: at every frame Blender projects like that frame's camera."""
+    width, height = 96, 64
+    eyes = [np.array([0.3, -3.0, 1.2]), np.array([1.5, -2.6, 1.4]), np.array([2.8, -0.9, 1.0])]
+    focals = [80.0, 95.0, 110.0]
+    cams = []
+    for eye, f in zip(eyes, focals):
+        K = torch.tensor([[f, 0, 47.0], [0, f, 31.5], [0, 0, 1]], dtype=torch.float64)
+        w2c = torch.from_numpy(look_at_w2c(eye, np.array([0, 0, 1.0])))
+        cams.append(Camera(K, w2c, width, height))
+    obj = scene_camera.camera_object("moving", [to_blender(c) for c in cams],
+                                     objects.ensure_collection("camera-test"), first_frame=1)
+    points = np.random.default_rng(1).normal(scale=0.3, size=(20, 3)) + [0, 0, 1.0]
+    errors = []
+    for k, cam in enumerate(cams):
+        bpy.context.scene.frame_set(1 + k)
+        expected = cam.world_to_pixels(torch.from_numpy(points))[0].numpy()
+        errors.append(np.abs(project_with_blender(obj, points) - expected).max())
+    assert max(errors) < 1e-3, errors
+    # Not the first camera held still: frame 3 differs from frame 1 by many pixels.
+    first = cams[0].world_to_pixels(torch.from_numpy(points))[0].numpy()
+    third = cams[2].world_to_pixels(torch.from_numpy(points))[0].numpy()
+    assert np.abs(first - third).max() > 10
