@@ -105,3 +105,28 @@ def test_cancel_leaves_nothing(tmp_path, synth_clip, mediapipe_ready):
                          cancel=stop)
     assert _nothing_left(tmp_path)
     assert stages[:2] == ["frames", "detect"]
+
+
+def test_prepare_job_reports_progress_and_cancels_like_a_reconstruction(tmp_path, synth_clip,
+                                                                         mediapipe_ready):
+    """The add-on's view of prepare: monotone progress events out of 1000, then
+    "cancelled" when cancelled in the background, and nothing left behind."""
+    import time
+
+    from d3human_addon.core.prepare.job import PrepareJob
+
+    job = PrepareJob(synth_clip / "video.mp4", tmp_path / "seq").start()
+    events, deadline = [], time.monotonic() + 300
+    while time.monotonic() < deadline and not any(e.kind == "progress" and e.step > 200
+                                                  for e in events):
+        time.sleep(0.05)
+        events += job.drain()
+    job.cancel()
+    assert job.wait(120)
+    events += job.drain()
+    steps = [e.step for e in events if e.kind == "progress"]
+    assert events[0].kind == "started" and events[-1].kind == "cancelled"
+    assert steps == sorted(steps) and all(e.total == 1000 for e in events
+                                          if e.kind == "progress")
+    assert isinstance(job.error, Cancelled)
+    assert _nothing_left(tmp_path)
