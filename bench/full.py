@@ -103,8 +103,7 @@ def main() -> None:
           "tmpl/full | inside (verts, frames) | min d mm | loops | pass |")
     print("|" + "---|" * 16)
     for garment in args.garments.split(","):
-        seq = work / f"seq_{garment}_{args.frames}_{args.resolution}"
-        synth_turn(seq, garment, args.frames, args.resolution)
+        seq = synth_turn(work, garment, args.frames, args.resolution)
         template = work / f"result_{garment}_{args.profile}_{args.device}_template"
         full = work / f"result_{garment}_{args.profile}_{args.device}_full"
         t_template = run_template(seq, template, args.profile, args.device, args.template_steps)

@@ -80,8 +80,7 @@ def main() -> None:
           "base body | loops | body closed |")
     print("|" + "---|" * 18)
     for garment in args.garments.split(","):
-        seq = work / f"seq_{garment}_{args.frames}_{args.resolution}"
-        synth_turn(seq, garment, args.frames, args.resolution)
+        seq = synth_turn(work, garment, args.frames, args.resolution)
         for profile, device in runs:
             out = work / f"result_{garment}_{profile}_{device}"
             row = reconstruct(seq, out, profile, device, overrides)

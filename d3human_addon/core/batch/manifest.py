@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import InputError
-from ..recon.settings import merge_overrides
+from ..recon.settings import merge_nested, merge_overrides
 
 ENTRY_KEYS = ("path", "profile", "stages", "set")
 
@@ -40,17 +40,6 @@ class Entry:
     stages: tuple[str, ...]
     overrides: dict = field(default_factory=dict)
     line: int = 0
-
-
-def merge_tables(base: dict, top: dict) -> dict:
-    """`top` on top of `base`, nested tables merged key by key (neither is modified)."""
-    out = dict(base)
-    for key, value in top.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = merge_tables(out[key], value)
-        else:
-            out[key] = value
-    return out
 
 
 def split_stages(stages: str | list[str] | tuple[str, ...]) -> tuple[str, ...]:
@@ -127,7 +116,7 @@ def read_manifest(path: str | os.PathLike, profile: str = "quick",
         entries.append(Entry(
             path=folder, name=name, profile=item.get("profile", profile),
             stages=split_stages(item.get("stages", stages)),
-            overrides=merge_tables(overrides or {}, line_overrides), line=number))
+            overrides=merge_nested(overrides or {}, line_overrides), line=number))
     if not entries:
         raise InputError(f"manifest {path} lists no sequence folder")
     return entries

@@ -35,6 +35,7 @@ from . import losses as L
 from .data import load_targets
 from .deform import DetailModel
 from .detail_settings import DetailSettings
+from .job import mean_of_last_steps
 from .perceptual import find_mobilenet_weights, make_normal_feature_loss
 from .pose import MotionRefiner
 
@@ -416,10 +417,7 @@ class DetailStage:
 
     def final_losses(self, last: int = 20) -> dict[str, float]:
         """Mean of each loss over the last `last` steps."""
-        if not self.history:
-            return {}
-        rows = np.asarray(self.history[-last:], dtype=np.float64)
-        return {k: float(v) for k, v in zip(LOSS_NAMES, rows.mean(0)) if math.isfinite(v)}
+        return mean_of_last_steps(self.history, LOSS_NAMES, last)
 
     def finish(self, result_dir: Path, emit) -> None:
         from .detail_outputs import write_detail_result

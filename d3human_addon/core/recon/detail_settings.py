@@ -13,8 +13,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..errors import ConfigError
-from .settings import build_settings, merge_nested, read_profiles
+from .settings import load_profile, raise_first_failure
 
 DETAIL_PROFILES_PATH = Path(__file__).with_name("detail_profiles.toml")
 
@@ -129,13 +128,7 @@ def _validate(s: DetailSettings) -> None:
         (s.perceptual.crop_margin >= 0, "perceptual.crop_margin must be >= 0"),
         (s.refine.smoothness_sigma > 0, "refine.smoothness_sigma must be positive"),
     ]
-    for ok, message in checks:
-        if not ok:
-            raise ConfigError(f"detail profile '{s.profile}': {message}")
-
-
-def available_detail_profiles(path: str | Path = DETAIL_PROFILES_PATH) -> list[str]:
-    return sorted(read_profiles(path).get("profiles", {}))
+    raise_first_failure(checks, f"detail profile '{s.profile}'")
 
 
 def load_detail_settings(profile: str = "quick", overrides: dict | None = None,
@@ -145,13 +138,7 @@ def load_detail_settings(profile: str = "quick", overrides: dict | None = None,
     Raises:
         ConfigError: unknown profile, unknown key, wrong type or an invalid value.
     """
-    data = read_profiles(path)
-    profiles = data.get("profiles", {})
-    if profile not in profiles:
-        raise ConfigError(f"unknown profile '{profile}' for the detail stage; choose one of "
-                          f"{', '.join(sorted(profiles))}")
-    merged = merge_nested(merge_nested(data.get("defaults", {}), profiles[profile] or {}), overrides or {})
-    merged["profile"] = profile
-    settings = build_settings(DetailSettings, merged, "detail.")
+    settings = load_profile(DetailSettings, path, profile, overrides, "detail.",
+                            " for the detail stage")
     _validate(settings)
     return settings

@@ -19,6 +19,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
+import numpy as np
+
 from ..errors import D3HumanError, OptimizationError
 
 CHECKPOINT_NAME = "checkpoint_{stage}.pt"
@@ -57,6 +59,16 @@ class Stage(Protocol):
 
     def finish(self, result_dir: Path, emit) -> None:
         """Write the stage's outputs into result_dir (called once, after the last step)."""
+
+
+def mean_of_last_steps(history: list[list[float]], names: tuple[str, ...],
+                       last: int = 20) -> dict[str, float]:
+    """Each loss's mean over the last `last` rows of a stage's per-step history (one value
+    per name; per-step values are noisy); non-finite means are left out."""
+    if not history:
+        return {}
+    means = np.asarray(history[-last:], dtype=np.float64).mean(0)
+    return {k: float(v) for k, v in zip(names, means) if math.isfinite(v)}
 
 
 class Cancelled(D3HumanError):

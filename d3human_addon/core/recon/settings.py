@@ -177,9 +177,14 @@ def _validate(s: TemplateSettings) -> None:
         (s.extract.cloth_components >= 0 and s.extract.body_components >= 0,
          "component counts must be >= 0 (0 derives them)"),
     ]
+    raise_first_failure(checks, f"profile '{s.profile}'")
+
+
+def raise_first_failure(checks: list[tuple[bool, str]], where: str) -> None:
+    """ConfigError "where: message" for the first (ok, message) check that is not ok."""
     for ok, message in checks:
         if not ok:
-            raise ConfigError(f"profile '{s.profile}': {message}")
+            raise ConfigError(f"{where}: {message}")
 
 
 def available_profiles(path: str | Path = PROFILES_PATH) -> list[str]:
@@ -198,6 +203,22 @@ def read_profiles(path) -> dict:
         raise ConfigError(f"settings file {path} is not valid TOML: {exc}") from None
 
 
+def load_profile(cls, path, profile: str, overrides: dict | None, where: str,
+                 what: str = ""):
+    """`cls` from the profiles file at `path`: its [defaults], then [profiles.<profile>],
+    then `overrides` (a nested dict); keys are reported with the `where` prefix and an
+    unknown profile as "unknown profile 'x'<what>". Values are not validated here."""
+    data = read_profiles(path)
+    profiles = data.get("profiles", {})
+    if profile not in profiles:
+        raise ConfigError(f"unknown profile '{profile}'{what}; choose one of "
+                          f"{', '.join(sorted(profiles))}")
+    merged = merge_nested(merge_nested(data.get("defaults", {}), profiles[profile] or {}),
+                          overrides or {})
+    merged["profile"] = profile
+    return build_settings(cls, merged, where)
+
+
 def load_settings(profile: str = "quick", overrides: dict | None = None,
                   path: str | Path = PROFILES_PATH) -> TemplateSettings:
     """Stage-1 settings of `profile`, with `overrides` (a nested dict) on top.
@@ -205,14 +226,7 @@ def load_settings(profile: str = "quick", overrides: dict | None = None,
     Raises:
         ConfigError: unknown profile, unknown key, wrong type or an invalid value.
     """
-    data = read_profiles(path)
-    profiles = data.get("profiles", {})
-    if profile not in profiles:
-        raise ConfigError(f"unknown profile '{profile}'; choose one of "
-                          f"{', '.join(sorted(profiles))}")
-    merged = merge_nested(merge_nested(data.get("defaults", {}), profiles[profile] or {}), overrides or {})
-    merged["profile"] = profile
-    settings = build_settings(TemplateSettings, merged, "")
+    settings = load_profile(TemplateSettings, path, profile, overrides, "")
     _validate(settings)
     return settings
 

@@ -10,7 +10,6 @@ completed body and writes the result folder (see extract.py and outputs.py).
 from __future__ import annotations
 
 import hashlib
-import math
 import time
 from pathlib import Path
 
@@ -26,6 +25,7 @@ from ..geometry.tetgrid import build_band_grid
 from ..io.sequence import load_sequence
 from ..render.shading import rasterize_mesh, vertex_normals
 from . import losses as L
+from .job import mean_of_last_steps
 from .data import load_targets
 from .field import ClothedField, silhouette, skin_sparse
 from .pose import MotionRefiner
@@ -244,10 +244,7 @@ class TemplateStage:
 
     def final_losses(self, last: int = 20) -> dict[str, float]:
         """Mean of each loss over the last `last` steps (per-step values are noisy)."""
-        if not self.history:
-            return {}
-        rows = np.asarray(self.history[-last:], dtype=np.float64)
-        return {k: float(v) for k, v in zip(LOSS_NAMES, rows.mean(0)) if math.isfinite(v)}
+        return mean_of_last_steps(self.history, LOSS_NAMES, last)
 
     def finish(self, result_dir: Path, emit) -> None:
         from .outputs import write_result
