@@ -37,18 +37,30 @@ def sequences(tmp_path_factory):
     return {name: root / name for name in ("anna", "bob", "carl", "dora")}
 
 
+# Seconds Ray's processes get to exit after a shutdown or a kill. Workers that imported torch
+# and the body model took over 20 s to go on a loaded 2-core machine.
+EXIT_GRACE_S = 60.0
+
+
+def stop_leftovers(marker: str) -> list[int]:
+    """Wait for the processes using `marker` to exit; SIGKILL those that do not, so a
+    failing test leaks nothing. Returns the pids that had to be killed."""
+    leftovers = wait_for_no_processes_using(marker, timeout=EXIT_GRACE_S)
+    for pid in leftovers:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    return leftovers
+
+
 @pytest.fixture
 def ray_temp_dir():
     """A short folder for Ray's sockets (a Unix socket path is limited to ~107 bytes); any
     process still using it afterwards is stopped by pid and fails the test."""
     folder = tempfile.mkdtemp(prefix="d3b-", dir="/tmp")
     yield folder
-    leftovers = wait_for_no_processes_using(folder, timeout=20.0)
-    for pid in leftovers:
-        try:
-            os.kill(pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
+    leftovers = stop_leftovers(folder)
     shutil.rmtree(folder, ignore_errors=True)
     assert not leftovers, f"processes left running: {leftovers}"
 

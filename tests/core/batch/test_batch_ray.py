@@ -18,7 +18,7 @@ from d3human_addon.cli import main as cli_main
 from d3human_addon.core.batch.records import RECORD_NAME, is_finished
 from d3human_addon.core.batch.summary import read_summary
 
-from .conftest import SETTINGS, wait_for_no_processes_using
+from .conftest import EXIT_GRACE_S, SETTINGS, stop_leftovers, wait_for_no_processes_using
 
 ray = pytest.importorskip("ray")
 
@@ -33,7 +33,7 @@ def local_ray():
              configure_logging=False)
     yield
     ray.shutdown()
-    left = wait_for_no_processes_using(folder, timeout=20.0)
+    left = stop_leftovers(folder)
     shutil.rmtree(folder, ignore_errors=True)
     assert not left, f"Ray processes left running: {left}"
 
@@ -94,7 +94,7 @@ def test_killed_run_resumes_and_skips_what_finished(sequences, tmp_path, ray_tem
         wait_for(lambda: any(is_finished(out / n, STAGES) for n in ("anna", "bob")), process)
     finally:
         stop(process, signal.SIGKILL)  # the driver, and the Ray instance it started
-    assert not wait_for_no_processes_using(ray_temp_dir, timeout=20.0)
+    assert not wait_for_no_processes_using(ray_temp_dir, timeout=EXIT_GRACE_S)
     [done] = [n for n in ("anna", "bob") if is_finished(out / n, STAGES)]
     [other] = {"anna", "bob"} - {done}
     assert not (out / "summary.csv").exists()
@@ -126,7 +126,7 @@ def test_ctrl_c_keeps_a_checkpoint_and_the_rerun_finishes(sequences, tmp_path, r
     row = statuses(out)["anna"]
     assert row["status"] == "failed" and row["error"].startswith("interrupted"), row
     assert checkpoint.exists() and not is_finished(out / "anna", STAGES)
-    assert not wait_for_no_processes_using(ray_temp_dir, timeout=20.0)
+    assert not wait_for_no_processes_using(ray_temp_dir, timeout=EXIT_GRACE_S)
 
     rerun = run_batch_process(manifest, out, ray_temp_dir, *extra)
     log = rerun.communicate(timeout=300)[0]
