@@ -113,8 +113,6 @@ class DetailStage:
         with torch.no_grad():   # the stage-1 motion: the "template" rows of the comparisons
             self.base_transforms = self.refiner.bone_transforms(
                 torch.arange(self.targets.frames, device=self.device)).detach()
-        _, rest_joints = self.body.canonical(self.refiner.shape())
-        self.rest_joints = rest_joints.detach().to(self.device)
         n = s.network
         self.model = DetailModel(self.cloth_verts, self.body_verts, self.targets.frames,
                                  n.frequencies, n.latent_dim, n.width, n.layers, n.max_offset,
@@ -292,30 +290,16 @@ class DetailStage:
             group["lr"] = group["base_lr"] * decay * warm * self.lr_factor
 
     def _transforms(self, frames: torch.Tensor):
-        """Bone transforms of the batch and, when refining, the smoothness of the refinement:
-        the accelerations of the joint displacements that stage 2 adds to the stage-1 motion,
-        over the consecutive frames around the batch (one call of the body model for both).
-        Penalizing the motion's own accelerations would pull against real motion (a turn's
-        joints accelerate); the stage-2 correction has no reason to jitter."""
-        n = self.targets.frames
+        """Bone transforms of the batch and, when refining, the temporal smoothness of the
+        whole refined motion (`MotionRefiner.smoothness`, every frame at every step, so
+        each frame's pose is pulled towards its neighbours')."""
         if not self.refining:
             return self.base_transforms[frames], None
-        if self.settings.weights.pose_smoothness <= 0 or n < 3:
-            return self.refiner.bone_transforms(frames), None
-        centre = frames.clamp(1, n - 2)
-        needed, inverse = torch.unique(torch.cat([centre - 1, centre, centre + 1, frames]),
-                                       return_inverse=True)
-        T = self.refiner.bone_transforms(needed)
-        shift = self._joints(T) - self._joints(self.base_transforms[needed])
-        k = len(frames)
-        trio = shift[inverse[:3 * k]].reshape(3, k, -1, 3)                   # (3, B, J, 3)
-        acc = trio[2] - 2.0 * trio[1] + trio[0]
-        smooth = ((acc / self.settings.refine.smoothness_sigma) ** 2).sum(-1).mean()
-        return T[inverse[3 * k:]], smooth
-
-    def _joints(self, T: torch.Tensor) -> torch.Tensor:
-        """(B, J, 3) posed joint positions of (B, J, 4, 4) bone transforms."""
-        return (T[..., :3, :3] @ self.rest_joints[None, :, :, None]).squeeze(-1) + T[..., :3, 3]
+        transforms = self.refiner.bone_transforms(frames)
+        if self.settings.weights.pose_smoothness <= 0:
+            return transforms, None
+        r = self.settings.refine
+        return transforms, self.refiner.smoothness(r.rotation_sigma, r.translation_sigma)
 
     def step(self, index: int) -> dict[str, float]:
         started = time.perf_counter()

@@ -195,16 +195,3 @@ def label_mask_loss(person: torch.Tensor, cloth: torch.Tensor, target_person: to
     target_body = (labels == body_label).to(person.dtype)
     return ((person - target_person) ** 2).mean() + 0.5 * (
         ((cloth - target_cloth) ** 2).mean() + ((person - cloth - target_body) ** 2).mean())
-
-
-def temporal_smoothness(joints: torch.Tensor, sigma: float) -> torch.Tensor:
-    """Mean squared second difference of posed joint positions over consecutive frames,
-    in units of `sigma` metres (acceleration of the motion; 0 for N < 3).
-
-    Args:
-        joints: (N, J, 3) float32 world positions of every frame, in frame order.
-    """
-    if joints.shape[0] < 3:
-        return joints.sum() * 0.0
-    acc = joints[2:] - 2.0 * joints[1:-1] + joints[:-2]
-    return ((acc / sigma) ** 2).sum(-1).mean()

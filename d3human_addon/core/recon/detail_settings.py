@@ -37,8 +37,8 @@ class DetailOptimSettings:
     lr_network: float = 2e-3
     lr_latent: float = 1e-2
     lr_albedo: float = 3e-2
-    lr_pose: float = 5e-4
-    lr_translation: float = 2e-4
+    lr_pose: float = 2e-3
+    lr_translation: float = 5e-4
     lr_decay: float = 0.1
     warmup_steps: int = 20
 
@@ -82,7 +82,8 @@ class DetailRefineSettings:
 
     pose: bool = True
     translation: bool = True
-    smoothness_sigma: float = 0.01
+    rotation_sigma: float = 0.02
+    translation_sigma: float = 0.005
 
 
 @dataclass(frozen=True)
@@ -126,7 +127,8 @@ def _validate(s: DetailSettings) -> None:
         (0 <= s.collision.resolve <= s.collision.epsilon,
          "collision.resolve must be in [0, collision.epsilon]"),
         (s.perceptual.crop_margin >= 0, "perceptual.crop_margin must be >= 0"),
-        (s.refine.smoothness_sigma > 0, "refine.smoothness_sigma must be positive"),
+        (s.refine.rotation_sigma > 0 and s.refine.translation_sigma > 0,
+         "refine.rotation_sigma and refine.translation_sigma must be positive"),
     ]
     raise_first_failure(checks, f"detail profile '{s.profile}'")
 

@@ -113,6 +113,33 @@ class MotionRefiner(torch.nn.Module):
             + ((self.translation / TRANSLATION_SIGMA) ** 2).mean() \
             + ((self.shape_delta / SHAPE_SIGMA) ** 2).mean()
 
+    def smoothness(self, rotation_sigma: float, translation_sigma: float) -> torch.Tensor:
+        """Temporal smoothness of the refined motion over every frame: the mean squared
+        angular acceleration of each refined bone's local rotation, in units of
+        `rotation_sigma` radians per frame^2, plus the root's squared acceleration in units of
+        `translation_sigma` metres per frame^2.
+
+        Accelerations of rotations, not of joint positions: a steady turn or walk has
+        constant angular and root velocities (zero here), whereas its joints accelerate
+        towards the axis; an estimator's per-frame jitter has accelerations of several
+        degrees. Frames are taken as evenly spaced. 0 for fewer than 3 frames.
+        """
+        n = self.frames
+        if n < 3:
+            return self.rotation.sum() * 0.0
+        pose, trans = self.pose(torch.arange(n, device=self.base_pose.device))
+        if self._matrix_pose:
+            rot = pose[:, self.bone_idx, :3, :3]
+            root = pose[:, 0, :3, 3] + trans
+        else:
+            rot = axis_angle_to_matrix(pose[:, self.bone_idx])
+            root = trans
+        step = rot[1:] @ rot[:-1].transpose(-1, -2)                 # frame-to-frame turns
+        # |A - B|_F^2 / 2 is the squared angle between two nearby rotations.
+        angular = ((step[1:] - step[:-1]) ** 2).sum((-2, -1)) * 0.5
+        linear = ((root[2:] - 2.0 * root[1:-1] + root[:-2]) ** 2).sum(-1)
+        return angular.mean() / rotation_sigma ** 2 + linear.mean() / translation_sigma ** 2
+
     @torch.no_grad()
     def refined_motion(self) -> dict:
         """Every frame's refined parameters: {"shape": (S,), "pose": (N, ...), "translation"}."""

@@ -1,7 +1,6 @@
 """Stage-2 building blocks against independent truth: deformation MLPs, regularizers (and
 their independence of the mesh resolution), collision distances, label masks, settings."""
 
-import numpy as np
 import pytest
 import torch
 import trimesh
@@ -123,15 +122,6 @@ def test_label_silhouettes_are_occlusion_aware():
     assert float(cloth_img[0, 16, 20]) == pytest.approx(0.3, abs=0.02)
     cloth_graph.sum().backward()
     assert cloth.grad is not None and float(cloth.grad.abs().sum()) > 0
-
-
-def test_temporal_smoothness_ignores_constant_velocity():
-    t = torch.arange(6, dtype=torch.float32)[:, None, None]
-    linear = torch.cat([t * 0.01, t * -0.02, t * 0 + 1], -1).expand(6, 4, 3)
-    assert float(D.temporal_smoothness(linear, 0.002)) == pytest.approx(0.0, abs=1e-8)
-    jitter = linear.clone()
-    jitter[3] += 0.002
-    assert float(D.temporal_smoothness(jitter, 0.002)) > 0.5
 
 
 def test_detail_settings():

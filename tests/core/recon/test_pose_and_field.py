@@ -70,3 +70,55 @@ def test_sparse_skinning_matches_dense_lbs(anny):
     full = BodyModel.skin(verts, dense, transforms)
     assert (skin_sparse(verts, idx, w, transforms) - full).norm(dim=-1).max() < 1e-3
     np.testing.assert_allclose(w.sum(1).numpy(), 1.0, atol=1e-6)
+
+
+def turning(body, frames=7, jitter_frame=None, jitter=None):
+    """A steady turn (15 degrees a frame about +Z) walking forward at 2 cm a frame, the arm
+    raised; optionally one frame's upper arm jittered by `jitter` (axis-angle, radians)."""
+    shape = body.default_shape()
+    poses = []
+    for t in range(frames):
+        poses.append(body.pose_from_euler({"root": (0, 0, 15 * t), "upperarm01.L": (0, -40, 0)},
+                                          root_translation=(0.0, 0.02 * t, 1.0)))
+    pose = torch.cat(poses)
+    if jitter is not None:
+        rot = torch.eye(3).expand(frames, body.num_bones, 3, 3).clone()
+        rot[jitter_frame, body.bone_names.index("upperarm01.L")] = axis_angle_to_matrix(jitter)
+        pose = body.pose_from_rotations(rot, None, shape, pose)
+    return {"shape": shape, "pose": pose, "translation": torch.zeros(frames, 3)}
+
+
+def test_smoothness_is_zero_on_a_steady_turn_and_removes_jitter(anny):
+    def value(refiner):
+        return float(refiner.smoothness(0.02, 0.005).detach())
+
+    steady = MotionRefiner(anny, turning(anny), ("upperarm01.L",))
+    assert value(steady) == pytest.approx(0.0, abs=1e-6)
+    # Joint positions of the same turn do accelerate (towards the axis): a smoothness of
+    # positions would pull a real turn off, one of rotations does not.
+    heads = steady.bone_transforms(torch.arange(7)).detach()[:, :, :3, 3]
+    assert float((heads[2:] - 2 * heads[1:-1] + heads[:-2]).norm(dim=-1).max()) > 0.005
+
+    jitter = torch.tensor([0.03, -0.02, 0.04])                     # about 3 degrees
+    noisy = MotionRefiner(anny, turning(anny, jitter_frame=3, jitter=jitter), ("upperarm01.L",))
+    # One frame off by angle a gives angular accelerations a, 2a, a around it: 6 a^2 over
+    # 5 accelerations and 2 bones (the root and the arm).
+    expected = 6 * float(jitter.norm()) ** 2 / (5 * 2) / 0.02 ** 2
+    assert value(noisy) == pytest.approx(expected, rel=0.05)
+    # Minimized with the residuals' prior (as in stage 2), the jittered frame moves back
+    # to the steady turn and its neighbours stay on it.
+    opt = torch.optim.Adam([noisy.rotation], lr=0.005)
+    for _ in range(300):
+        opt.zero_grad()
+        (noisy.smoothness(0.02, 0.005) + 0.01 * noisy.prior()).backward()
+        opt.step()
+    exact = anny.forward(anny.default_shape(), turning(anny)["pose"]).bone_transforms
+    arm = anny.bone_names.index("upperarm01.L")
+    with torch.no_grad():
+        before = (MotionRefiner(anny, turning(anny, jitter_frame=3, jitter=jitter),
+                                ("upperarm01.L",)).bone_transforms(torch.arange(7))[:, arm]
+                  - exact[:, arm])[:, :3, :3].norm(dim=(-2, -1))
+        after = (noisy.bone_transforms(torch.arange(7))[:, arm]
+                 - exact[:, arm])[:, :3, :3].norm(dim=(-2, -1))
+    assert float(before[3]) > 0.05 and float(after[3]) < 0.3 * float(before[3])
+    assert float(after.max()) < 0.5 * float(before[3])
