@@ -55,7 +55,7 @@ class DetailWeights:
     normal_consistency: float = 0.05
     laplacian: float = 0.5
     pose_prior: float = 0.01
-    pose_smoothness: float = 0.1
+    pose_smoothness: float = 0.03
 
 
 @dataclass(frozen=True)

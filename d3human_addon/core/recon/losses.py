@@ -113,16 +113,19 @@ def _huber(x: torch.Tensor, delta: float = HUBER_DELTA) -> torch.Tensor:
     return torch.nn.functional.huber_loss(x, torch.zeros_like(x), reduction="none", delta=delta)
 
 
-def hole_opening_loss(hm: torch.Tensor) -> torch.Tensor:
-    """Paper's "encourage hole opening": Huber(hm) over vertices with hm >= 0, mean.
+def hole_opening_loss(hm: torch.Tensor, target: float = 0.0) -> torch.Tensor:
+    """Paper's "encourage hole opening": Huber(hm - target) over vertices with hm >= target,
+    mean (the paper's target is 0).
 
     Pulls clothing values towards the cut so the garment only extends where the labels hold
     it, which lets openings (neck, sleeves, waist) form.
 
     Args:
         hm: (S,) float32 hmSDF on the surface vertices.
+        target: the value clothing is pulled towards; below 0, clothing that no label holds
+            turns to body.
     """
-    return _masked_mean(_huber(hm), hm.detach() >= 0)
+    return _masked_mean(_huber(hm - target), hm.detach() >= target)
 
 
 def hole_regularization_loss(hm: torch.Tensor, visible: torch.Tensor,

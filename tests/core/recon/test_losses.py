@@ -42,6 +42,12 @@ def test_hole_terms_follow_the_paper():
     huber = torch.nn.functional.huber_loss(hm[1:], torch.zeros(3), reduction="mean",
                                            delta=L.HUBER_DELTA)
     assert torch.allclose(opening, huber)
+    # With a margin, clothing is pulled below the cut: values down to -margin count.
+    pulled = L.hole_opening_loss(hm, target=-0.1)
+    assert torch.allclose(pulled, torch.nn.functional.huber_loss(
+        hm[1:] + 0.1, torch.zeros(3), reduction="mean", delta=L.HUBER_DELTA))
+    (g,) = torch.autograd.grad(pulled, hm)
+    assert g[0] == 0 and bool((g[1:] > 0).all())               # hm = 0 is pushed below 0
     visible = torch.tensor([True, True, True, False])
     reg = L.hole_regularization_loss(hm, visible, epsilon=0.05)  # visible and near the cut
     expected = torch.nn.functional.huber_loss(hm[1:3] - 0.05, torch.zeros(2), reduction="mean",
