@@ -57,7 +57,7 @@ class LossWeights:
     hole_opening: float = 0.01
     hole_regularization: float = 0.01
     hole_epsilon: float = 0.05
-    hole_opening_margin: float = 0.0
+    hole_opening_margin: float = 0.05
     pose_prior: float = 0.01
 
 
