@@ -30,8 +30,10 @@ from .outputs import _write_png, motion_arrays, write_ply
 
 COLORS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
           (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
-RESOLVE_PASSES = 8
+RESOLVE_PASSES = 8     # 3 pushes, 4 placements, then one search along the normal
 PUSH_PASSES = 3
+RAY_REACH = 0.03       # metres searched along the normal in the last pass
+RAY_STEP = 0.001
 
 
 def resolve_penetrations(stage, cloth_offsets: torch.Tensor, body_offsets: torch.Tensor,
@@ -41,7 +43,8 @@ def resolve_penetrations(stage, cloth_offsets: torch.Tensor, body_offsets: torch
     offsets). The first passes push each vertex by its missing distance along the nearest
     body point's pseudo-normal; the vertices still bad are then placed at `clearance` from
     that point along it: in creases (armpits, crotch) the pseudo-normal is not along the
-    vertex's offset from the point, and a push by the distance can land inside again.
+    vertex's offset from the point, and a push by the distance can land inside again. The
+    last pass searches along the normal for the first point clear of the body (`_ray_out`).
     Returns counts for result.json."""
     stats = {"inside_before": 0, "closer_than_clearance_before": 0, "min_distance_mm_before":
              None, "inside_after": 0, "min_distance_mm_after": None, "clearance_mm":
@@ -78,8 +81,10 @@ def resolve_penetrations(stage, cloth_offsets: torch.Tensor, body_offsets: torch
             # A tiny extra margin, so round-off cannot leave a vertex just under the clearance.
             if attempt < PUSH_PASSES:
                 move = (clearance - d[bad] + 1e-5)[:, None] * normal[bad]
-            else:
+            elif attempt < RESOLVE_PASSES - 1:
                 move = near.point[bad] + (clearance + 1e-5) * normal[bad] - pts[bad]
+            else:
+                move = _ray_out(sdf, pts[bad], near.point[bad], normal[bad], clearance)
             move = torch.from_numpy(move).float().to(cloth_offsets.device)
             idx = torch.from_numpy(bad).to(cloth_offsets.device)
             canon = torch.linalg.solve(blend[idx], move[..., None])[..., 0]
@@ -90,6 +95,21 @@ def resolve_penetrations(stage, cloth_offsets: torch.Tensor, body_offsets: torch
                                              if stats["min_distance_mm_after"] is not None
                                              else low)
     return stats
+
+
+def _ray_out(sdf: BodySDF, pts: np.ndarray, foot: np.ndarray, normal: np.ndarray,
+             clearance: float) -> np.ndarray:
+    """Moves for the vertices the placements left too close: the first point along the
+    nearest body point's pseudo-normal that is `clearance` outside the body. Where two parts
+    of the posed body touch (an arm pressed to the torso), the point `clearance` out of one
+    surface is inside the other; further along the ray it is outside both. Vertices with no
+    such point within RAY_REACH do not move."""
+    steps = clearance + 1e-5 + np.arange(0.0, RAY_REACH, RAY_STEP)
+    cand = foot[:, None, :] + steps[None, :, None] * normal[:, None, :]        # (B, S, 3)
+    ok = sdf(cand.reshape(-1, 3)).reshape(cand.shape[:2]) >= clearance
+    first = np.where(ok.any(1), ok.argmax(1), -1)
+    rows = np.arange(len(pts))
+    return np.where((first >= 0)[:, None], cand[rows, first.clip(0)] - pts, 0.0)
 
 
 @torch.no_grad()

@@ -1,6 +1,7 @@
 """Stage-2 building blocks against independent truth: deformation MLPs, regularizers (and
 their independence of the mesh resolution), collision distances, label masks, settings."""
 
+import numpy as np
 import pytest
 import torch
 import trimesh
@@ -135,3 +136,26 @@ def test_detail_settings():
         load_detail_settings("fast")
     with pytest.raises(ConfigError, match="resolve"):
         load_detail_settings("quick", {"collision": {"resolve": 0.01}})
+
+
+def test_last_resolve_pass_searches_past_a_touching_part():
+    """Where another part of the body lies just outside the nearest one (an arm against the
+    torso), the point 1 mm out of the nearest is inside the other: the search along the
+    normal goes on to the first point clear of both."""
+    from d3human_addon.core.recon.detail_outputs import _ray_out
+
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=0.1)
+    slab = trimesh.creation.box(extents=(0.05, 0.05, 0.004))
+    slab.apply_translation((0.0, 0.0, 0.1025))       # 0.5 mm above the ball, 4 mm thick
+    both = trimesh.util.concatenate([ball, slab])
+    sdf = BodySDF(both.vertices, both.faces)
+    top = ball.vertices[ball.vertices[:, 2].argmax()]
+    foot, up = top[None], (top / np.linalg.norm(top))[None]
+    vertex = foot + 0.0012 * up                        # inside the slab
+    assert sdf(vertex)[0] < 0
+    moved = vertex + _ray_out(sdf, vertex, foot, up, 0.001)
+    assert sdf(moved)[0] >= 0.001
+    assert 0.1055 <= float(moved[0, 2]) <= 0.1066    # just past the slab's top, not beyond
+    # Into the ball there is no clear point within reach: the vertex stays.
+    stay = _ray_out(sdf, vertex, foot, -up, 0.001)
+    assert np.all(stay == 0.0)
