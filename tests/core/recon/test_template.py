@@ -124,8 +124,14 @@ def test_cancel_stops_within_one_step_and_resume_matches(small_sequence, tmp_pat
     checkpoint = torch.load(out / "checkpoint_template.pt", weights_only=True)
     assert checkpoint["next_step"] == 4
     Job(out, [("template", lambda: TemplateStage(small_sequence, settings))]).run()
+    # The same meshes: the same faces, vertices within 1e-6 m (a wrong step count or a lost
+    # optimizer state moves them by millimetres; a different thread split of a reduction on
+    # a loaded machine can change a last digit).
     for name in ("template/cloth.ply", "template/body.ply"):
-        assert (out / name).read_bytes() == (reference / name).read_bytes(), name
+        got = trimesh.load(out / name, process=False)
+        want = trimesh.load(reference / name, process=False)
+        assert np.array_equal(got.faces, want.faces), name
+        assert np.abs(got.vertices - want.vertices).max() < 1e-6, name
 
 
 def test_bad_folder_fails_before_any_optimization(sequence_copy, tmp_path):
