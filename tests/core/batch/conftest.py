@@ -38,8 +38,8 @@ def sequences(tmp_path_factory):
 
 
 # Seconds Ray's processes get to exit after a shutdown or a kill. Workers that imported torch
-# and the body model took over 20 s to go on a loaded 2-core machine.
-EXIT_GRACE_S = 60.0
+# and the body model took over 20 s to go on a loaded 2-core machine, and once over 60 s.
+EXIT_GRACE_S = 120.0
 
 
 def stop_leftovers(marker: str) -> list[int]:
