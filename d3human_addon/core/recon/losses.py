@@ -113,19 +113,19 @@ def _huber(x: torch.Tensor, delta: float = HUBER_DELTA) -> torch.Tensor:
     return torch.nn.functional.huber_loss(x, torch.zeros_like(x), reduction="none", delta=delta)
 
 
-def hole_opening_loss(hm: torch.Tensor, target: float = 0.0) -> torch.Tensor:
-    """Paper's "encourage hole opening": Huber(hm - target) over vertices with hm >= target,
-    mean (the paper's target is 0).
+def hole_opening_loss(hm: torch.Tensor, margin: float = 0.0) -> torch.Tensor:
+    """Paper's "encourage hole opening": Huber(hm + margin) over vertices with
+    hm >= -margin, mean (the paper's margin is 0).
 
     Pulls clothing values towards the cut so the garment only extends where the labels hold
     it, which lets openings (neck, sleeves, waist) form.
 
     Args:
         hm: (S,) float32 hmSDF on the surface vertices.
-        target: the value clothing is pulled towards; below 0, clothing that no label holds
-            turns to body.
+        margin: how far below the cut clothing is pulled; above 0, clothing that no label
+            holds turns to body.
     """
-    return _masked_mean(_huber(hm - target), hm.detach() >= target)
+    return _masked_mean(_huber(hm + margin), hm.detach() >= -margin)
 
 
 def hole_regularization_loss(hm: torch.Tensor, visible: torch.Tensor,

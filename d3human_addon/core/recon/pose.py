@@ -80,19 +80,23 @@ class MotionRefiner(torch.nn.Module):
             pose: (B, ...) float32 like params["pose"]; translation: (B, 3) float32 metres.
         """
         frames = frames.to(self.base_pose.device)
-        delta = axis_angle_to_matrix(self.rotation[frames])             # (B, K, 3, 3)
-        base = self.base_pose[frames]
         trans = self.base_translation[frames]
         if self._matrix_pose:
+            base = self.base_pose[frames]
             b, j = base.shape[0], self.body.num_bones
             rot = torch.eye(3).expand(b, j, 3, 3).clone()
-            rot[:, self.bone_idx] = delta
+            rot[:, self.bone_idx] = axis_angle_to_matrix(self.rotation[frames])
             pose = self.body.pose_from_rotations(rot, self.translation[frames], self.shape(), base)
             return pose, trans
-        local = axis_angle_to_matrix(base)
-        local = local.clone()
+        return matrix_to_axis_angle(self._local_rotations(frames)), trans + self.translation[frames]
+
+    def _local_rotations(self, frames: torch.Tensor) -> torch.Tensor:
+        """(B, J, 3, 3) refined local rotations of `frames`, for axis-angle (SMPL-family)
+        motions: each refined bone's residual composed on the left of its input rotation."""
+        local = axis_angle_to_matrix(self.base_pose[frames]).clone()
+        delta = axis_angle_to_matrix(self.rotation[frames])             # (B, K, 3, 3)
         local[:, self.bone_idx] = delta @ local[:, self.bone_idx]
-        return matrix_to_axis_angle(local), trans + self.translation[frames]
+        return local
 
     def bone_transforms(self, frames: torch.Tensor) -> torch.Tensor:
         """(B, J, 4, 4) float32 canonical -> posed world transforms of `frames` (for LBS)."""
@@ -127,13 +131,14 @@ class MotionRefiner(torch.nn.Module):
         n = self.frames
         if n < 3:
             return self.rotation.sum() * 0.0
-        pose, trans = self.pose(torch.arange(n, device=self.base_pose.device))
+        frames = torch.arange(n, device=self.base_pose.device)
         if self._matrix_pose:
+            pose, trans = self.pose(frames)
             rot = pose[:, self.bone_idx, :3, :3]
             root = pose[:, 0, :3, 3] + trans
         else:
-            rot = axis_angle_to_matrix(pose[:, self.bone_idx])
-            root = trans
+            rot = self._local_rotations(frames)[:, self.bone_idx]
+            root = self.base_translation + self.translation
         step = rot[1:] @ rot[:-1].transpose(-1, -2)                 # frame-to-frame turns
         # |A - B|_F^2 / 2 is the squared angle between two nearby rotations.
         angular = ((step[1:] - step[:-1]) ** 2).sum((-2, -1)) * 0.5

@@ -205,7 +205,7 @@ class TemplateStage:
                 terms["hmsdf"] = L.hmsdf_label_loss(images["hm"], t["labels"], covered,
                                                     o.hmsdf_clamp)
             if w.hole_opening > 0:
-                terms["hole_opening"] = L.hole_opening_loss(surf.hm, -w.hole_opening_margin)
+                terms["hole_opening"] = L.hole_opening_loss(surf.hm, w.hole_opening_margin)
             if w.hole_regularization > 0:
                 visible = torch.zeros(surf.verts.shape[0], dtype=torch.bool, device=self.device)
                 visible[surf.faces[images["visible_faces"]].reshape(-1)] = True

@@ -11,6 +11,7 @@ from d3human_addon.core.errors import ConfigError
 from d3human_addon.core.recon import detail_losses as D
 from d3human_addon.core.recon.deform import DetailModel, positional_encoding
 from d3human_addon.core.recon.detail import frame_schedule
+from d3human_addon.core.recon.detail_outputs import _ray_out
 from d3human_addon.core.recon.detail_settings import load_detail_settings
 from d3human_addon.core.render.camera import Camera
 from d3human_addon.core.render.shading import rasterize_mesh
@@ -142,8 +143,6 @@ def test_last_resolve_pass_searches_past_a_touching_part():
     """Where another part of the body lies just outside the nearest one (an arm against the
     torso), the point 1 mm out of the nearest is inside the other: the search along the
     normal goes on to the first point clear of both."""
-    from d3human_addon.core.recon.detail_outputs import _ray_out
-
     ball = trimesh.creation.icosphere(subdivisions=3, radius=0.1)
     slab = trimesh.creation.box(extents=(0.05, 0.05, 0.004))
     slab.apply_translation((0.0, 0.0, 0.1025))       # 0.5 mm above the ball, 4 mm thick

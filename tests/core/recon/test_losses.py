@@ -43,7 +43,7 @@ def test_hole_terms_follow_the_paper():
                                            delta=L.HUBER_DELTA)
     assert torch.allclose(opening, huber)
     # With a margin, clothing is pulled below the cut: values down to -margin count.
-    pulled = L.hole_opening_loss(hm, target=-0.1)
+    pulled = L.hole_opening_loss(hm, margin=0.1)
     assert torch.allclose(pulled, torch.nn.functional.huber_loss(
         hm[1:] + 0.1, torch.zeros(3), reduction="mean", delta=L.HUBER_DELTA))
     (g,) = torch.autograd.grad(pulled, hm)
