@@ -122,3 +122,34 @@ def test_smoothness_is_zero_on_a_steady_turn_and_removes_jitter(anny):
                  - exact[:, arm])[:, :3, :3].norm(dim=(-2, -1))
     assert float(before[3]) > 0.05 and float(after[3]) < 0.3 * float(before[3])
     assert float(after.max()) < 0.5 * float(before[3])
+
+
+def test_smoothness_of_an_axis_angle_motion(tmp_path):
+    """SMPL-family motions (local axis-angle): a steady turn of the root with a bent joint
+    scores 0, and one frame of jitter scores the angular accelerations a, 2a, a around it."""
+    from d3human_addon.core.body.smpl_backend import SMPLBody
+    from tests.core.body.body_reference import make_smpl_arrays
+
+    path = tmp_path / "m.npz"
+    np.savez(path, **make_smpl_arrays())
+    body = SMPLBody(path, z_up=False)
+    frames = 7
+    pose = torch.zeros(frames, 4, 3)
+    pose[:, 0, 1] = 0.1 * torch.arange(frames)                     # root turns 0.1 rad a frame
+    pose[:, 2] = torch.tensor([0.4, -0.2, 0.3])                     # a bent joint, held
+    params = {"shape": torch.zeros(5), "pose": pose, "translation": torch.zeros(frames, 3)}
+    steady = MotionRefiner(body, params, ("joint_02",))
+    assert float(steady.smoothness(0.02, 0.005).detach()) == pytest.approx(0.0, abs=1e-6)
+
+    jitter = torch.tensor([0.03, -0.02, 0.04])
+    noisy = MotionRefiner(body, params, ("joint_02",))
+    with torch.no_grad():
+        noisy.rotation[3, 1] = jitter                               # the residual of joint_02
+    expected = 6 * float(jitter.norm()) ** 2 / (5 * 2) / 0.02 ** 2
+    assert float(noisy.smoothness(0.02, 0.005).detach()) == pytest.approx(expected, rel=0.05)
+    # A root translation jump of 1 cm at one frame: accelerations 1, 2, 1 cm over 5 frames.
+    with torch.no_grad():
+        noisy.rotation.zero_()
+        noisy.translation[3, 0] = 0.01
+    assert float(noisy.smoothness(0.02, 0.005).detach()) == pytest.approx(
+        6 * 0.01 ** 2 / 5 / 0.005 ** 2, rel=1e-4)
