@@ -53,15 +53,17 @@ class MotionRefiner(torch.nn.Module):
                               f"edit refine.*_bones in profiles.toml")
         self.bone_idx = torch.tensor([0] + [body.bone_names.index(b) for b in bones],
                                      dtype=torch.int64)
-        n = self.base_pose.shape[0]
+        n, device = self.base_pose.shape[0], self.base_pose.device
         self._matrix_pose = hasattr(body, "pose_from_rotations")
         if not self._matrix_pose and self.base_pose.dim() != 3:
             raise ConfigError(f"pose refinement needs (N, J, 3) axis-angle poses or a body model "
                               f"with pose_from_rotations; {body.name} gave "
                               f"{tuple(self.base_pose.shape)}")
-        self.rotation = torch.nn.Parameter(torch.zeros(n, len(self.bone_idx), 3),
+        # On the motion's device: the residuals are indexed by, and added to, its tensors.
+        self.rotation = torch.nn.Parameter(torch.zeros(n, len(self.bone_idx), 3, device=device),
                                            requires_grad=refine_pose)
-        self.translation = torch.nn.Parameter(torch.zeros(n, 3), requires_grad=refine_translation)
+        self.translation = torch.nn.Parameter(torch.zeros(n, 3, device=device),
+                                              requires_grad=refine_translation)
         self.shape_delta = torch.nn.Parameter(torch.zeros_like(self.base_shape),
                                               requires_grad=refine_shape)
 
@@ -84,7 +86,7 @@ class MotionRefiner(torch.nn.Module):
         if self._matrix_pose:
             base = self.base_pose[frames]
             b, j = base.shape[0], self.body.num_bones
-            rot = torch.eye(3).expand(b, j, 3, 3).clone()
+            rot = torch.eye(3, device=base.device).expand(b, j, 3, 3).clone()
             rot[:, self.bone_idx] = axis_angle_to_matrix(self.rotation[frames])
             pose = self.body.pose_from_rotations(rot, self.translation[frames], self.shape(), base)
             return pose, trans
