@@ -6,9 +6,11 @@ import torch
 
 from d3human_addon.core.body import BodyModel, load_body_model
 from d3human_addon.core.body.rotations import axis_angle_to_matrix
+from d3human_addon.core.body.smpl_backend import SMPLBody
 from d3human_addon.core.errors import ConfigError
 from d3human_addon.core.recon.field import skin_sparse, sparse_skin_weights
 from d3human_addon.core.recon.pose import MotionRefiner
+from tests.core.body.body_reference import make_smpl_arrays
 
 
 @pytest.fixture(scope="module")
@@ -127,9 +129,6 @@ def test_smoothness_is_zero_on_a_steady_turn_and_removes_jitter(anny):
 def test_smoothness_of_an_axis_angle_motion(tmp_path):
     """SMPL-family motions (local axis-angle): a steady turn of the root with a bent joint
     scores 0, and one frame of jitter scores the angular accelerations a, 2a, a around it."""
-    from d3human_addon.core.body.smpl_backend import SMPLBody
-    from tests.core.body.body_reference import make_smpl_arrays
-
     path = tmp_path / "m.npz"
     np.savez(path, **make_smpl_arrays())
     body = SMPLBody(path, z_up=False)
