@@ -26,9 +26,9 @@ import tempfile
 import time
 from pathlib import Path
 
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+# d3human_addon.core first: it sets the OpenMP wait policy before torch loads.
+import d3human_addon.core  # noqa: E402,F401
 
 from d3human_addon.cli import main as cli_main  # noqa: E402
 from d3human_addon.core.batch.manifest import read_manifest  # noqa: E402
@@ -55,7 +55,7 @@ def settings_of(args) -> list[str]:
 
 def sequential(manifest: Path, out: Path, args, cores: int) -> dict:
     """Every sequence in turn in this process, torch on every core."""
-    from d3human_addon.core.recon.settings import merge_overrides
+    from d3human_addon.core.config import merge_overrides
 
     entries = read_manifest(manifest, stages="template",
                             overrides=merge_overrides(settings_of(args)))

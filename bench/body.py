@@ -21,8 +21,8 @@ import torch
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from d3human_addon.core.body import load_body_model  # noqa: E402
-from d3human_addon.core.body.sdf import BodySDF  # noqa: E402
 from d3human_addon.core.body.skin_transfer import transfer_skin_weights  # noqa: E402
+from d3human_addon.core.geometry.sdf import MeshSDF  # noqa: E402
 
 
 def timed(fn, reps: int) -> float:
@@ -89,7 +89,7 @@ def main() -> None:
     rows.append(("skin transfer, 30k-vertex garment", f"{seconds:.2f} s",
                  f"{len(tv)} verts, nearest point + sparse smoothing solve"))
 
-    sdf = BodySDF(verts, faces)
+    sdf = MeshSDF(verts, faces)
     v = verts.numpy().astype(np.float64)
     rng = np.random.default_rng(0)
     n = 50_000 if args.quick else 200_000

@@ -25,20 +25,15 @@ import sys
 import time
 from pathlib import Path
 
-# Before torch loads OpenMP: spinning threads are 7-8x slower on a shared machine.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+# d3human_addon.core first: it sets the OpenMP wait policy before torch loads.
+import d3human_addon.core  # noqa: E402,F401
 import torch  # noqa: E402
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-
-from d3human_addon.core.body.sdf import BodySDF  # noqa: E402
 from d3human_addon.core.eval.evaluate import available_frames, evaluate, read_mesh  # noqa: E402
 from d3human_addon.core.geometry.regions import boundary_loops  # noqa: E402
-from d3human_addon.core.recon.detail import DetailStage  # noqa: E402
-from d3human_addon.core.recon.detail_settings import load_detail_settings  # noqa: E402
-from d3human_addon.core.recon.job import Job  # noqa: E402
-from d3human_addon.core.recon.reconstruct import make_job  # noqa: E402
+from d3human_addon.core.geometry.sdf import MeshSDF  # noqa: E402
+from d3human_addon.core.recon.request import ReconstructRequest, make_job  # noqa: E402
 from sequences import GARMENTS, synth_turn  # noqa: E402  (bench/ is the script's folder)
 
 CD_LIMIT_MM = 8.0
@@ -51,7 +46,7 @@ def penetration(result: Path) -> tuple[int, int, float]:
     for i in available_frames(result / "frames"):
         bv, bf = read_mesh(result / "frames" / f"body_{i:06d}.ply")
         cv, _ = read_mesh(result / "frames" / f"cloth_{i:06d}.ply")
-        d = BodySDF(bv, bf)(cv)
+        d = MeshSDF(bv, bf)(cv)
         inside += int((d < 0).sum())
         frames_hit += int((d < 0).any())
         low = min(low, float(d.min()) * 1e3)
@@ -62,19 +57,21 @@ def run_template(seq: Path, out: Path, profile: str, device: str, steps: int) ->
     started = time.perf_counter()
     if not (out / "stage_template.done").is_file():
         overrides = {"steps": steps} if steps else {}
-        make_job(seq, out, profile, device, stages="template", overrides=overrides,
-                 checkpoint_every=0).run()
+        make_job(ReconstructRequest(seq, out, profile, stages="template", overrides=overrides,
+                                    device=device, checkpoint_every=0)).run()
     return time.perf_counter() - started
 
 
-def run_detail(template: Path, out: Path, profile: str, device: str, steps: int) -> float:
+def run_detail(seq: Path, template: Path, out: Path, profile: str, device: str,
+               steps: int) -> float:
     if out.exists():
         shutil.rmtree(out)
     shutil.copytree(template, out)
-    settings = load_detail_settings(profile, {"steps": steps} if steps else {})
+    job = make_job(ReconstructRequest(seq, out, profile, stages="detail",
+                                      overrides={"detail": {"steps": steps}} if steps else {},
+                                      device=device, checkpoint_every=0))
     started = time.perf_counter()
-    Job(out, [("detail", lambda: DetailStage(out, settings, device=device))],
-        checkpoint_every=0).run()
+    job.run()
     return time.perf_counter() - started
 
 
@@ -109,7 +106,7 @@ def main() -> None:
         t_template = run_template(seq, template, args.profile, args.device, args.template_steps)
         timings = json.loads((template / "result.json").read_text())["timings"]["template"]
         t_template = timings.get("total_s", t_template)
-        t_detail = run_detail(template, full, args.profile, args.device, args.detail_steps)
+        t_detail = run_detail(seq, template, full, args.profile, args.device, args.detail_steps)
         a, b = evaluate(template, seq), evaluate(full, seq)
         result = json.loads((full / "result.json").read_text())
         err = result["detail"]["normal_error_deg"]

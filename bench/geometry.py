@@ -54,8 +54,9 @@ def human_sdf(points: np.ndarray) -> np.ndarray:
 def _run_case(cell: float, margin: float, steps: int, threads: int, queue) -> None:
     import torch
 
-    from d3human_addon.core.geometry import (build_band_grid, interpolate_on_surface,
-                                             marching_tets, split_by_hmsdf)
+    from d3human_addon.core.geometry.hmsdf import interpolate_on_surface, split_by_hmsdf
+    from d3human_addon.core.geometry.marching_tets import marching_tets
+    from d3human_addon.core.geometry.tetgrid import build_band_grid
 
     torch.set_num_threads(threads)
     base_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

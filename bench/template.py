@@ -21,15 +21,13 @@ import sys
 import time
 from pathlib import Path
 
-# Before torch loads OpenMP: spinning threads are 7-8x slower on a shared machine.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+# d3human_addon.core first: it sets the OpenMP wait policy before torch loads.
+import d3human_addon.core  # noqa: E402,F401
 import torch  # noqa: E402
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-
 from d3human_addon.core.eval.evaluate import evaluate  # noqa: E402
-from d3human_addon.core.recon.reconstruct import make_job  # noqa: E402
+from d3human_addon.core.recon.request import ReconstructRequest, make_job  # noqa: E402
 from sequences import GARMENTS, synth_turn  # noqa: E402  (bench/ is the script's folder)
 
 
@@ -43,8 +41,8 @@ def reconstruct(seq: Path, out: Path, profile: str, device: str, overrides: dict
     if device == "cuda":
         torch.cuda.reset_peak_memory_stats()
     started = time.perf_counter()
-    make_job(seq, out, profile, device, stages="template", overrides=overrides,
-                 checkpoint_every=0).run()
+    make_job(ReconstructRequest(seq, out, profile, stages="template", overrides=overrides,
+                                device=device, checkpoint_every=0)).run()
     wall = time.perf_counter() - started
     result = json.loads((out / "result.json").read_text())
     timings = result["timings"]["template"]

@@ -19,6 +19,7 @@ COMMANDS = {
     "reconstruct": "reconstruct",
     "eval": "evaluate",
     "build-blend": "build_blend",
+    "export": "export",
     "validate": "validate",
     "import": "import_sequence",
     "prepare": "prepare",

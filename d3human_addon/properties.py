@@ -3,9 +3,12 @@
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
-PROFILES = [("quick", "Quick", "Low resolution, few steps: minutes on a CPU"),
-            ("standard", "Standard", "512 px, for a GPU"),
-            ("high", "High", "Full detail, for a GPU")]
+
+def _profile_items() -> list[tuple[str, str, str]]:
+    """The profiles of the settings file (no torch needed to read it)."""
+    from .core.recon.template.settings import profile_descriptions
+
+    return [(name, name.title(), text) for name, text in profile_descriptions().items()]
 
 
 class D3HumanSceneSettings(bpy.types.PropertyGroup):
@@ -16,7 +19,7 @@ class D3HumanSceneSettings(bpy.types.PropertyGroup):
     result_dir: StringProperty(
         name="Result", description="Result folder written by the reconstruction",
         subtype='DIR_PATH', default="")
-    profile: EnumProperty(name="Profile", items=PROFILES, default="quick")
+    profile: EnumProperty(name="Profile", items=_profile_items(), default="quick")
     stages: StringProperty(name="Stages", default="template,detail",
                            description="Comma-separated stages to run")
     device: EnumProperty(

@@ -34,3 +34,22 @@ def test_every_command_parses_help_or_says_not_implemented(capsys):
 def test_no_command_prints_help(capsys):
     assert cli.main([]) == 2
     assert "usage" in capsys.readouterr().out
+
+
+def test_export_refuses_an_unknown_format(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["export", str(tmp_path), "--format", "obj", "--out", str(tmp_path / "a.obj")])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "invalid choice: 'obj'" in err and "'glb'" in err
+
+
+def test_export_names_the_file_it_cannot_use(tmp_path, capsys):
+    out = tmp_path / "avatar.glb"
+    assert cli.main(["export", str(tmp_path / "nowhere"), "--format", "glb",
+                     "--out", str(out)]) == 1
+    assert str(tmp_path / "nowhere" / "result.json") in capsys.readouterr().err
+    assert cli.main(["export", str(tmp_path), "--format", "fbx", "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert str(out) in err and ".fbx" in err
+    assert not list(tmp_path.iterdir())

@@ -12,8 +12,6 @@ import argparse
 import os
 import sys
 
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # inherited by local Ray workers
-
 HELP = "reconstruct every sequence of a manifest as Ray tasks (local or on a cluster)"
 
 
@@ -58,11 +56,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _default_stages() -> str:
     """The stages `d3human reconstruct` runs when none are named."""
-    import inspect
+    from ..core.recon.request import STAGES
 
-    from ..core.recon.reconstruct import make_job
-
-    return inspect.signature(make_job).parameters["stages"].default
+    return ",".join(STAGES)
 
 
 def _absolute(path: str | None) -> str | None:
@@ -96,7 +92,7 @@ def run(args) -> int:
 
     from ..core.batch import BatchSettings, Row, connect, import_ray, read_manifest, stream
     from ..core.batch.summary import counts, format_table, write_summary
-    from ..core.recon.settings import merge_overrides
+    from ..core.config import merge_overrides
 
     ray = import_ray()
     entries = read_manifest(args.manifest, profile=args.profile,

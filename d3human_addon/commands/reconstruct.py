@@ -7,15 +7,8 @@ current step and keeps a checkpoint; running the same command again resumes from
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
-
-# OpenMP threads that spin while waiting make a CPU run many times slower when other
-# processes share the cores (measured on a loaded 2-core machine, same small stage:
-# 1.4-1.8 s per step spinning, 0.18-0.23 s passive). Read when torch loads its OpenMP
-# runtime, so it is set when this module is imported, before torch; a user's value wins.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 HELP = "reconstruct clothing and body templates from a sequence folder (writes RESULT)"
 
@@ -32,10 +25,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "grid.cell=0.03 or detail.steps=100 (repeatable)")
     parser.add_argument("--checkpoint-every", type=int, default=100, metavar="STEPS")
     parser.add_argument("--body-model-path", default=None,
-                        help="SMPL/SMPL-X model file for sequences that use them")
+                        help="SMPL/SMPL-X model file (or a folder of them) for sequences "
+                             "that use those models")
     parser.add_argument("--perceptual-weights", default=None, metavar="FILE_OR_FOLDER",
                         help="MobileNetV2 weights for stage 2's perceptual normal loss, when "
                              "neither the torch hub cache nor the weights package has them")
+    parser.add_argument("--cache-dir", default=None, metavar="FOLDER",
+                        help="d3human's cache folder; tet grids go in its tetgrids/ "
+                             "(default ~/.cache/d3human)")
     parser.add_argument("--threads", type=int, default=0,
                         help="CPU threads for torch (0: torch's default)")
 
@@ -78,15 +75,16 @@ def _follow(job, bar, quiet_every: float = 30.0) -> None:
 def run(args) -> int:
     import torch
 
-    from ..core.recon.reconstruct import make_job
-    from ..core.recon.settings import merge_overrides
+    from ..core.config import merge_overrides
+    from ..core.recon.request import ReconstructRequest, make_job
 
     if args.threads > 0:
         torch.set_num_threads(args.threads)
-    job = make_job(args.sequence, args.out, profile=args.profile, device=args.device,
-                   stages=args.stages, overrides=merge_overrides(args.set),
-                   checkpoint_every=args.checkpoint_every, body_model_path=args.body_model_path,
-                   perceptual_weights=args.perceptual_weights)
+    job = make_job(ReconstructRequest(
+        sequence=args.sequence, out=args.out, profile=args.profile, stages=args.stages,
+        overrides=merge_overrides(args.set), device=args.device,
+        body_model_path=args.body_model_path, perceptual_weights=args.perceptual_weights,
+        cache_dir=args.cache_dir, checkpoint_every=args.checkpoint_every))
     bar = _progress_bar(sys.stderr.isatty())
     job.start()
     try:
@@ -100,7 +98,7 @@ def run(args) -> int:
             bar.close()
     if job.error is not None:
         from ..core.errors import D3HumanError
-        from ..core.recon.job import Cancelled
+        from ..core.tasks import Cancelled
 
         if isinstance(job.error, Cancelled):
             print(f"d3human reconstruct: {job.error}; run the same command to resume",

@@ -8,6 +8,7 @@ import os
 import sys
 
 from ..core.errors import InputError
+from ..core.synth.registry import GARMENTS
 
 HELP = "render a synthetic clothed-human sequence (Cycles, CPU) with exact ground truth"
 
@@ -16,8 +17,8 @@ PHENOTYPE_KEYS = ("gender", "age", "muscle", "weight", "height", "proportions")
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("out", metavar="OUT_SEQ", help="sequence folder to write")
-    parser.add_argument("--garment", default="tshirt-shorts",
-                        choices=("tshirt-shorts", "longsleeve-pants", "dress"))
+    parser.add_argument("--garment", default="tshirt-shorts", choices=tuple(GARMENTS),
+                        help="; ".join(f"{g.name}: {g.label}" for g in GARMENTS.values()))
     parser.add_argument("--frames", type=int, default=24, help="frame count (default 24)")
     parser.add_argument("--resolution", type=int, default=256,
                         help="square image size in pixels (default 256)")

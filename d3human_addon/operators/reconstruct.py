@@ -104,6 +104,33 @@ def running_job():
     return _state["job"]
 
 
+def request_from_scene(scene):
+    """The ReconstructRequest of the panel: the scene's folders, profile, stages, settings
+    and device (its "Preferences" choice defers to the add-on's), and the add-on preferences'
+    body-model file for the sequence's model, MobileNetV2 weights and cache folder."""
+    from ..core.config import merge_overrides
+    from ..core.io.sequence import Sequence
+    from ..core.recon.request import ReconstructRequest
+    from ..preferences import get_preferences
+
+    settings = scene.d3human
+    prefs = get_preferences()
+    sequence = bpy.path.abspath(settings.sequence_dir)
+
+    def preference_path(value: str) -> str | None:
+        return bpy.path.abspath(value) if prefs and value else None
+
+    body_model = Sequence(sequence).body_model
+    return ReconstructRequest(
+        sequence=sequence, out=bpy.path.abspath(settings.result_dir), profile=settings.profile,
+        stages=settings.stages, overrides=merge_overrides(settings.overrides.split()),
+        device=(prefs.device if prefs else "auto") if settings.device == 'PREFERENCES'
+        else settings.device,
+        body_model_path=preference_path(prefs and prefs.body_model_path(body_model)),
+        perceptual_weights=preference_path(prefs and prefs.perceptual_weights),
+        cache_dir=preference_path(prefs and prefs.cache_dir))
+
+
 class D3HUMAN_OT_reconstruct(HardenedOperator):
     """Reconstruct clothing and body from the sequence folder (resumes a cancelled run)"""
 
@@ -130,20 +157,9 @@ class D3HUMAN_OT_reconstruct(HardenedOperator):
         if not dependencies.available():
             raise RuntimeError("missing Python packages: "
                                + ", ".join(dependencies.missing_modules()))
-        from ..core.recon.reconstruct import make_job
-        from ..core.recon.settings import merge_overrides
-        from ..preferences import get_preferences
+        from ..core.recon.request import make_job
 
-        settings = context.scene.d3human
-        device = settings.device
-        if device == 'PREFERENCES':
-            prefs = get_preferences()
-            device = prefs.device if prefs else "auto"
-        job = make_job(bpy.path.abspath(settings.sequence_dir),
-                       bpy.path.abspath(settings.result_dir), profile=settings.profile,
-                       device=device, stages=settings.stages,
-                       overrides=merge_overrides(settings.overrides.split()))
-        start_job(job, context.scene)
+        start_job(make_job(request_from_scene(context.scene)), context.scene)
         return {'FINISHED'}
 
 

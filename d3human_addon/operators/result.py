@@ -6,6 +6,10 @@ import bpy
 from bpy.props import EnumProperty, FloatProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper
 
+# Plain-data tables (no torch, no numpy): the menus below are built from them when the
+# classes are defined.
+from ..core.export_formats import EXPORT_FORMATS
+from ..core.garment_kinds import GARMENT_KINDS
 from .base import HardenedOperator
 
 
@@ -70,9 +74,8 @@ class D3HUMAN_OT_prepare_cloth(_NeedsReconstruction):
     bl_label = "Prepare Cloth Simulation"
     bl_options = {'REGISTER', 'UNDO'}
 
-    preset: EnumProperty(name="Garment", items=[
-        ("tshirt", "T-shirt", ""), ("longsleeve", "Long Sleeve", ""), ("pants", "Pants", ""),
-        ("shorts", "Shorts", ""), ("dress", "Dress / Skirt", "")], default="tshirt")
+    preset: EnumProperty(name="Garment", default="shirt", items=[
+        (kind.name, kind.label, kind.description) for kind in GARMENT_KINDS.values()])
     tight: FloatProperty(name="Pinned Within", description="Garment vertices this close to "
                          "the body follow the skeleton exactly", default=0.01, min=0.0,
                          max=0.2, unit='LENGTH')
@@ -91,35 +94,27 @@ class D3HUMAN_OT_prepare_cloth(_NeedsReconstruction):
 
 
 class D3HUMAN_OT_export(_NeedsReconstruction, ExportHelper):
-    """Export the rigged, animated avatar (glTF binary or FBX), or the baked garments
-    (Alembic)"""
+    """Export the rigged, animated avatar, or its meshes baked per frame (e.g. after a
+    cloth simulation)"""
 
     bl_idname = "d3human.export"
     bl_label = "Export Avatar"
 
-    format: EnumProperty(name="Format", items=[
-        ("GLB", "glTF Binary (.glb)", "Rig, animation and textures in one file"),
-        ("FBX", "FBX (.fbx)", "Rig and animation, textures embedded"),
-        ("ABC", "Alembic (.abc)", "Baked per-frame geometry, e.g. after a cloth simulation")],
-        default="GLB")
+    format: EnumProperty(name="Format", default="GLB", items=[
+        (fmt.name.upper(), fmt.label, fmt.description) for fmt in EXPORT_FORMATS.values()])
     filename_ext = ""
-    filter_glob: StringProperty(default="*.glb;*.fbx;*.abc", options={'HIDDEN'})
+    filter_glob: StringProperty(default=";".join(f"*{fmt.extension}"
+                                                 for fmt in EXPORT_FORMATS.values()),
+                                options={'HIDDEN'})
 
     def run(self, context):
         import os
 
-        from ..scene import export
+        from ..scene.export import export_reconstruction
 
-        parts = active_reconstruction(context)
-        meshes = [parts["body"], *parts["garments"]]
-        path = os.path.splitext(bpy.path.abspath(self.filepath))[0] + "." + self.format.lower()
-        if self.format == "GLB":
-            export.export_glb(path, [parts["armature"], *meshes])
-        elif self.format == "FBX":
-            export.export_fbx(path, [parts["armature"], *meshes])
-        else:
-            scene = context.scene
-            export.export_alembic(path, meshes, scene.frame_start, scene.frame_end)
+        fmt = EXPORT_FORMATS[self.format.lower()]
+        path = os.path.splitext(bpy.path.abspath(self.filepath))[0] + fmt.extension
+        export_reconstruction(active_reconstruction(context), fmt.name, path)
         self.report({'INFO'}, f"Exported {path}")
         return {'FINISHED'}
 
@@ -179,12 +174,16 @@ class D3HUMAN_OT_apply_motion(_NeedsReconstruction):
 
     def run(self, context):
         from ..core.io.result import load_result
+        from ..preferences import get_preferences
         from ..scene.build import RESULT_PATH
         from ..scene.motion import apply_motion
 
         parts = active_reconstruction(context)
         result = load_result(parts["armature"].users_collection[0][RESULT_PATH])
-        frames = apply_motion(parts, result, bpy.path.abspath(self.filepath))
+        prefs = get_preferences()
+        model = prefs.body_model_path(result.body_model) if prefs else ""
+        frames = apply_motion(parts, result, bpy.path.abspath(self.filepath),
+                              body_model_path=bpy.path.abspath(model) if model else None)
         self.report({'INFO'}, f"Applied {frames} frames of motion")
         return {'FINISHED'}
 

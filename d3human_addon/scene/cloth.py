@@ -2,37 +2,15 @@
 
 The garment keeps following the skeleton where it hugs the body (a pin group weighted by
 how close each garment vertex sits to the body at rest) and simulates where it is loose.
+The cloth settings come from the garment kind the artist picks (core/garment_kinds.py).
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import bpy
 import numpy as np
 
 PIN_GROUP = "cloth_pin"
-
-
-@dataclass(frozen=True)
-class ClothPreset:
-    mass: float            # kg per vertex
-    tension: float
-    compression: float
-    shear: float
-    bending: float
-    air_damping: float
-    quality: int           # solver steps per frame
-
-
-# Looser and lighter garments bend more; the numbers follow Blender's own cloth presets.
-PRESETS = {
-    "tshirt": ClothPreset(0.3, 15.0, 15.0, 5.0, 0.5, 1.0, 6),
-    "longsleeve": ClothPreset(0.3, 15.0, 15.0, 5.0, 0.5, 1.0, 6),
-    "pants": ClothPreset(1.0, 40.0, 40.0, 40.0, 10.0, 1.0, 8),
-    "shorts": ClothPreset(1.0, 40.0, 40.0, 40.0, 10.0, 1.0, 8),
-    "dress": ClothPreset(0.15, 5.0, 5.0, 5.0, 0.05, 1.0, 8),
-}
 
 
 def pin_weights(garment_rest: np.ndarray, body_rest: np.ndarray, tight: float,
@@ -52,13 +30,16 @@ def _rest_coordinates(obj) -> np.ndarray:
     return co.reshape(-1, 3)
 
 
-def prepare_cloth(garment, body, preset: str = "tshirt", tight: float = 0.01,
+def prepare_cloth(garment, body, preset: str = "shirt", tight: float = 0.01,
                   loose: float = 0.04, frame_start: int | None = None,
                   frame_end: int | None = None):
     """Add Collision to `body` and Cloth (with a pin group) to `garment`; returns the cloth
-    modifier. Both objects must already carry their Armature modifiers."""
+    modifier. `preset` is a key of `core.garment_kinds.GARMENT_KINDS`. Both objects must
+    already carry their Armature modifiers."""
+    from ..core.garment_kinds import garment_kind
+
     scene = bpy.context.scene
-    settings_preset = PRESETS[preset]
+    settings_preset = garment_kind(preset).cloth
     weights = pin_weights(_rest_coordinates(garment), _rest_coordinates(body), tight, loose)
     group = garment.vertex_groups.get(PIN_GROUP) or garment.vertex_groups.new(name=PIN_GROUP)
     group.remove(list(range(len(weights))))

@@ -1,4 +1,8 @@
-"""Export through Blender's own exporters: glTF binary, FBX, Alembic."""
+"""Export through Blender's own exporters: glTF binary, FBX, Alembic.
+
+WRITERS holds one writer per row of `core.export_formats.EXPORT_FORMATS`; the Export
+operator and `d3human export` both go through `export_reconstruction`.
+"""
 
 from __future__ import annotations
 
@@ -33,3 +37,25 @@ def export_alembic(path: str, objects, frame_start: int, frame_end: int) -> None
     _select_only(objects)
     bpy.ops.wm.alembic_export(filepath=path, selected=True, start=frame_start,
                               end=frame_end, evaluation_mode='RENDER')
+
+
+WRITERS = {"glb": export_glb, "fbx": export_fbx, "abc": export_alembic}
+
+
+def export_reconstruction(parts: dict, format_name: str, path: str) -> None:
+    """Write a built reconstruction to `path` in one of EXPORT_FORMATS.
+
+    Args:
+        parts: `scene.build.reconstruction_parts` of its collection.  format_name: a key of
+            `core.export_formats.EXPORT_FORMATS`.  path: the file, ending in its extension.
+    A rigged format gets the armature and the skinned meshes; a baked one the meshes over
+    the scene's frame range.
+    """
+    from ..core.export_formats import EXPORT_FORMATS
+
+    meshes = [parts["body"], *parts["garments"]]
+    if EXPORT_FORMATS[format_name].baked:
+        scene = bpy.context.scene
+        WRITERS[format_name](path, meshes, scene.frame_start, scene.frame_end)
+    else:
+        WRITERS[format_name](path, [parts["armature"], *meshes])

@@ -95,10 +95,11 @@ def apply_transforms(parts: dict, bone_names: list[str], parents, transforms: np
     scene.frame_start, scene.frame_end = 0, len(transforms) - 1
 
 
-def apply_motion(parts: dict, result, source: str) -> int:
+def apply_motion(parts: dict, result, source: str, body_model_path: str | None = None) -> int:
     """Drive the reconstruction (`parts` of `result`) with `source`: a .bvh file, a
-    motion.npz, or a result folder. Returns the number of frames."""
-    from ..core.io.result import posed_motion
+    motion.npz, or a result folder (an SMPL-family motion needs `body_model_path`, the
+    model file). Returns the number of frames."""
+    from ..core.body.registry import posed_motion
 
     path = os.path.abspath(source)
     if path.lower().endswith(".bvh"):
@@ -110,7 +111,8 @@ def apply_motion(parts: dict, result, source: str) -> int:
             bpy.data.objects.remove(source_rig)
     else:
         motion = os.path.join(path, "motion.npz") if os.path.isdir(path) else path
-        transforms, body_model, _ = posed_motion(motion, shape=result.shape)
+        transforms, body_model, _ = posed_motion(motion, shape=result.shape,
+                                                 body_model_path=body_model_path)
         if body_model != result.body_model:
             raise ValueError(f"{motion} is a {body_model} motion; this reconstruction uses "
                              f"{result.body_model} (use a BVH to cross skeletons)")

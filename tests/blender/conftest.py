@@ -52,7 +52,6 @@ def clean_scene():
 def make_gt_result(root, frames: int, phenotype: str | None = None):
     """A result folder holding the exact ground truth of a tiny synthetic sequence
     (templates, weights, motion, posed frames), as `core.io.result.ResultFolder`."""
-    import json
     import shutil
 
     import numpy as np
@@ -60,8 +59,11 @@ def make_gt_result(root, frames: int, phenotype: str | None = None):
 
     from d3human_addon import cli
     from d3human_addon.core.body import load_body_model, load_motion
+    from d3human_addon.core.body.registry import posed_motion
     from d3human_addon.core.io.atomic import save_npz
-    from d3human_addon.core.io.result import load_result
+    from d3human_addon.core.io.result import (load_result, sequence_reference, update_info,
+                                              write_bones)
+    from d3human_addon.core.recon.template.settings import load_settings
 
     seq, result = root / "seq", root / "result"
     extra = ["--phenotype", phenotype] if phenotype else []
@@ -81,6 +83,7 @@ def make_gt_result(root, frames: int, phenotype: str | None = None):
              parents=body.parents.numpy().astype(np.int32), rest_joints=joints.numpy(),
              cloth_weights=np.load(gt / "cloth_skin.npz")["weights"],
              body_weights=body.skinning_weights().numpy())
-    (result / "result.json").write_text(json.dumps({"format": "d3human-result",
-                                                    "sequence": str(seq)}))
+    write_bones(result, posed_motion(gt / "motion.npz")[0])
+    update_info(result, {"sequence": sequence_reference(result, seq), "body_model": "anny"},
+                stage="template", config=load_settings("quick").to_dict())
     return load_result(result)

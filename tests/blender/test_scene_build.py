@@ -106,7 +106,7 @@ def test_operators_build_prepare_cloth_and_export(addon_module, clean_scene, gt_
     settings.result_dir = str(gt_result.path)
     settings.texture_size = "256"
     assert bpy.ops.d3human.build_scene() == {'FINISHED'}
-    assert bpy.ops.d3human.prepare_cloth(preset="tshirt") == {'FINISHED'}
+    assert bpy.ops.d3human.prepare_cloth(preset="shirt") == {'FINISHED'}
     garments = [o for o in bpy.data.objects if o.get("d3human_role") == "garment"]
     assert garments and all(g.modifiers[-1].type == 'CLOTH' for g in garments)
     body = next(o for o in bpy.data.objects if o.get("d3human_role") == "body")
@@ -118,3 +118,20 @@ def test_operators_build_prepare_cloth_and_export(addon_module, clean_scene, gt_
     bpy.ops.import_scene.gltf(filepath=str(tmp_path / "avatar.glb"))
     new_images = [i for i in bpy.data.images if i not in images_before]
     assert len(new_images) >= 2  # body and garment textures travel inside the .glb
+
+
+def test_a_result_moved_with_its_sequence_builds_from_another_folder(clean_scene, gt_result,
+                                                                     tmp_path, monkeypatch):
+    """The pair copied elsewhere, then run from an unrelated working folder: the sequence
+    is found beside the result (camera and media come along)."""
+    import shutil
+
+    moved = tmp_path / "moved"
+    shutil.copytree(gt_result.path.parent, moved)
+    monkeypatch.chdir(tmp_path)
+    result = load_result(moved / gt_result.path.name)
+    assert result.sequence == (moved / "seq").resolve()
+    built = build_scene(result, name="moved", cache_dir=str(tmp_path / "cache"),
+                        texture_size=64)
+    assert built.camera is not None and clean_scene.render.resolution_x == result.width
+    assert len(built.body.data.vertices) == len(result.body_verts)

@@ -4,7 +4,10 @@ import math
 
 import bpy
 import numpy as np
+import pytest
 
+from d3human_addon.core.errors import InputError
+from d3human_addon.core.garment_kinds import GARMENT_KINDS
 from d3human_addon.scene import armature, cloth, objects
 
 
@@ -56,7 +59,7 @@ def test_cloth_bakes_ten_frames_without_penetration(clean_scene):
     for obj, count in ((body, len(body_v)), (garment, len(cloth_v))):
         objects.set_vertex_groups(obj, ["root"], np.ones((count, 1)))
         armature.bind_to_armature(obj, rig)
-    modifier = cloth.prepare_cloth(garment, body, preset="tshirt", tight=0.01, loose=0.05)
+    modifier = cloth.prepare_cloth(garment, body, preset="shirt", tight=0.01, loose=0.05)
     assert [m.type for m in garment.modifiers] == ['ARMATURE', 'CLOTH']
     assert [m.type for m in body.modifiers] == ['ARMATURE', 'COLLISION']
     assert modifier.point_cache.frame_end == frames - 1
@@ -82,3 +85,25 @@ def test_cloth_bakes_ten_frames_without_penetration(clean_scene):
     last = turning_motion(frames)[-1, 0]
     skinned = cloth_v @ last[:3, :3].T + last[:3, 3]
     assert np.linalg.norm(previous - skinned, axis=1).max() > 0.002
+
+
+def test_cloth_menu_and_settings_are_the_garment_kinds(addon_module, clean_scene):
+    """The operator's menu (of the installed extension) lists the kinds, and each kind's
+    settings are what the cloth modifier gets."""
+    items = bpy.ops.d3human.prepare_cloth.get_rna_type().properties["preset"].enum_items
+    assert [(i.identifier, i.name, i.description) for i in items] == \
+        [(k.name, k.label, k.description) for k in GARMENT_KINDS.values()]
+    collection = objects.ensure_collection("kinds")
+    body = objects.mesh_object("body", *tube(0.15, 0.0, 1.0, 16, 4, capped=True), collection)
+    garment = objects.mesh_object("garment", *tube(0.18, 0.3, 0.9, 16, 4), collection)
+    for kind in GARMENT_KINDS.values():
+        settings = cloth.prepare_cloth(garment, body, preset=kind.name).settings
+        got = (settings.mass, settings.tension_stiffness, settings.compression_stiffness,
+               settings.shear_stiffness, settings.bending_stiffness, settings.air_damping,
+               settings.quality)
+        expected = kind.cloth
+        assert got == pytest.approx((expected.mass, expected.tension, expected.compression,
+                                     expected.shear, expected.bending, expected.air_damping,
+                                     expected.quality)), kind.name
+    with pytest.raises(InputError, match="unknown garment kind 'tshirt'"):
+        cloth.prepare_cloth(garment, body, preset="tshirt")

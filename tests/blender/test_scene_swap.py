@@ -3,7 +3,7 @@
 import bpy
 import numpy as np
 
-from d3human_addon.core.body.sdf import BodySDF
+from d3human_addon.core.geometry.sdf import MeshSDF
 from tests.blender.conftest import make_gt_result
 from tests.blender.test_scene_rig import evaluated_world_verts
 
@@ -26,10 +26,10 @@ def test_swapped_garment_fits_body_b_at_rest_and_in_motion(addon_module, clean_s
 
     rest = np.empty(len(swapped.data.vertices) * 3)
     swapped.data.vertices.foreach_get("co", rest)
-    assert BodySDF(b.body_verts, b.body_faces)(rest.reshape(-1, 3)).min() > -0.002
+    assert MeshSDF(b.body_verts, b.body_faces)(rest.reshape(-1, 3)).min() > -0.002
     for frame in range(3):
         bpy.context.scene.frame_set(frame)
         posed_body = evaluated_world_verts(body)
         posed_cloth = evaluated_world_verts(swapped)
-        sdf = BodySDF(posed_body, b.body_faces)(posed_cloth)
+        sdf = MeshSDF(posed_body, b.body_faces)(posed_cloth)
         assert sdf.min() > -0.002, frame

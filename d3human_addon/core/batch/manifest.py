@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import InputError
-from ..recon.settings import merge_nested, merge_overrides
+from ..config import merge_nested, merge_overrides
 
 ENTRY_KEYS = ("path", "profile", "stages", "set")
 

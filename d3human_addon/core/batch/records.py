@@ -13,7 +13,9 @@ import json
 import os
 from pathlib import Path
 
+from ..errors import InputError
 from ..io.atomic import write_json
+from ..io.result import read_info
 
 RECORD_NAME = "batch.json"
 EVAL_NAME = "eval.json"
@@ -30,8 +32,11 @@ def _read_json(path: Path) -> dict | None:
 def is_complete(result_dir: str | os.PathLike, stages: tuple[str, ...] | list[str]) -> bool:
     """True when every stage in `stages` is recorded finished in `result_dir`."""
     result_dir = Path(result_dir)
-    info = _read_json(result_dir / "result.json")
-    if info is None or not stages:
+    try:
+        info = read_info(result_dir)
+    except InputError:   # no (readable) result yet: nothing is finished
+        return False
+    if not stages:
         return False
     timings = info.get("timings")
     if not isinstance(timings, dict):

@@ -88,22 +88,23 @@ def run_sequence(entry: Entry, result_dir: str | os.PathLike, options: TaskOptio
          "retryable" (bool), "cd_all_mm" (float or None), "host"}.
     """
     started = time.perf_counter()
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch loads OpenMP
     import torch
 
-    from ..recon.reconstruct import make_job, resolve_device
+    from ..recon.request import ReconstructRequest, make_job, resolve_device
 
     torch.set_num_threads(max(1, options.threads))
     result_dir = Path(result_dir)
     outcome = {"status": "failed", "device": "", "error": "", "retryable": False,
                "cd_all_mm": None, "host": socket.gethostname()}
     try:
-        outcome["device"] = describe_device(resolve_device(options.device))
-        job = make_job(entry.path, result_dir, profile=entry.profile, device=options.device,
-                       stages=list(entry.stages), overrides=entry.overrides,
-                       checkpoint_every=options.checkpoint_every,
-                       body_model_path=options.body_model_path,
-                       perceptual_weights=options.perceptual_weights)
+        device = resolve_device(options.device)
+        outcome["device"] = describe_device(device)
+        job = make_job(ReconstructRequest(
+            sequence=entry.path, out=result_dir, profile=entry.profile, stages=entry.stages,
+            overrides=entry.overrides, device=str(device),
+            body_model_path=options.body_model_path,
+            perceptual_weights=options.perceptual_weights,
+            checkpoint_every=options.checkpoint_every))
         _run_job(job)
         outcome["cd_all_mm"] = _score(entry, result_dir, options.eval_samples)
         outcome["status"] = "done"

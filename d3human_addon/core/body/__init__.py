@@ -1,4 +1,4 @@
-"""core.body: body models (anny, SMPL, SMPL-X), LBS, skin-weight transfer, body SDF.
+"""core.body: body models (anny, SMPL, SMPL-X), LBS, skin-weight transfer, garment swap.
 
 Heavy pieces (anny, scipy) load on first use; importing this package is cheap.
 """

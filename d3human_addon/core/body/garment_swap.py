@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .proximity import TriangleProximity
-from .sdf import BodySDF
+from ..geometry.proximity import TriangleProximity
+from ..geometry.sdf import MeshSDF
 from .skin_transfer import transfer_skin_weights
 
 
@@ -59,7 +59,7 @@ def _edges(faces: np.ndarray) -> np.ndarray:
     return np.unique(np.sort(e, axis=1), axis=0)
 
 
-def resolve_collisions(verts: np.ndarray, faces: np.ndarray, body: BodySDF,
+def resolve_collisions(verts: np.ndarray, faces: np.ndarray, body: MeshSDF,
                        clearance: float = 0.005, iterations: int = 8,
                        smoothing: int = 5) -> np.ndarray:
     """Push garment vertices out of `body` until each is at least `clearance` outside.
@@ -110,7 +110,7 @@ def swap_garment(garment_verts: np.ndarray, garment_faces: np.ndarray,
                                   np.asarray(model_body_a, np.float64),
                                   np.asarray(model_body_b, np.float64),
                                   np.asarray(model_faces, np.int64))
-    verts = resolve_collisions(moved, garment_faces, BodySDF(body_b_verts, body_b_faces),
+    verts = resolve_collisions(moved, garment_faces, MeshSDF(body_b_verts, body_b_faces),
                                clearance)
     weights = transfer_skin_weights(verts, garment_faces, body_b_verts, body_b_faces,
                                     body_b_weights)

@@ -20,6 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from .lbs import linear_blend_skinning
+
 
 @dataclass(frozen=True)
 class BodyOutput:
@@ -124,34 +126,9 @@ class BodyModel(ABC):
             self._shell_faces_cache = cached
         return cached
 
-    @staticmethod
-    def skin(points: torch.Tensor, weights: torch.Tensor,
-             bone_transforms: torch.Tensor) -> torch.Tensor:
-        """Linear blend skinning of arbitrary canonical points.
-
-        Args:
-            points: (P, 3) or (B, P, 3) float32, canonical space.
-            weights: (P, J) float32 dense weights, rows summing to 1.
-            bone_transforms: (B, J, 4, 4) float32 from `forward`.
-        Returns:
-            (B, P, 3) float32 posed points.
-        """
-        if points.dim() == 3 and bone_transforms.shape[0] == 1 < points.shape[0]:
-            bone_transforms = bone_transforms.expand(points.shape[0], -1, -1, -1)
-        batch, bones = bone_transforms.shape[:2]
-        # One (P, J) @ (J, 3B) product per column of the 3x4 transforms, combined with the
-        # coordinates: no (B, P, 3, 4) blended tensor, whose slices make backward slow on CPU.
-        cols = bone_transforms[:, :, :3, :].permute(3, 1, 0, 2).reshape(4, bones, batch * 3)
-        n = weights.shape[0]
-        if points.dim() == 2:
-            coords = [points[:, c:c + 1] for c in range(3)]  # (P, 1) against (P, 3B)
-            out = weights @ cols[3]
-        else:
-            coords = [points[..., c].transpose(0, 1)[..., None] for c in range(3)]  # (P, B, 1)
-            out = (weights @ cols[3]).reshape(n, batch, 3)
-        for c in range(3):
-            out = torch.addcmul(out, (weights @ cols[c]).reshape(out.shape), coords[c])
-        return out.reshape(n, batch, 3).transpose(0, 1)
+    # Linear blend skinning of any canonical points (dense or sparse weights) over the
+    # transforms of `forward`: `core.body.lbs.linear_blend_skinning`, the one implementation.
+    skin = staticmethod(linear_blend_skinning)
 
 
 def largest_component_faces(faces: torch.Tensor) -> torch.Tensor:

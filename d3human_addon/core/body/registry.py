@@ -1,4 +1,5 @@
-"""`load_body_model`: one instance per (name, file, device, options) per process."""
+"""`load_body_model`: one instance per (name, file, device, options) per process;
+`posed_motion`: the bone transforms of a motion.npz, posed by the body model it names."""
 
 from __future__ import annotations
 
@@ -6,10 +7,12 @@ import os
 import threading
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from ..errors import InputError
 from .model import BodyModel
+from .motion import load_motion
 
 _CACHE: dict[tuple, BodyModel] = {}
 _LOCK = threading.Lock()
@@ -39,9 +42,11 @@ def load_body_model(name: str = "anny", model_path: str | os.PathLike | None = N
         key = (name, None, str(device), ())
     elif name in ("smpl", "smplx"):
         if model_path is None:
-            raise InputError(f"body model {name!r} needs a model file (model_path): SMPL "
-                             "models cannot ship with d3human; download them from their "
-                             "authors and point the preferences at the file")
+            family = "SMPL-X" if name == "smplx" else "SMPL"
+            raise InputError(f"body model {name!r} needs a model file: {family} models cannot "
+                             f"ship with d3human; download one from its authors and set "
+                             f"Preferences > Add-ons > d3human > {family} Model (command line: "
+                             f"--body-model-path)")
         from .smpl_backend import resolve_model_file
         path = resolve_model_file(name, Path(model_path), options.get("gender", "neutral"))
         key = (name, str(path), str(device), tuple(sorted(options.items())))
@@ -58,3 +63,22 @@ def load_body_model(name: str = "anny", model_path: str | os.PathLike | None = N
                 model = SMPLBody(path, kind=name, device=device, **options)
             _CACHE[key] = model
         return model
+
+
+def posed_motion(motion_path: str | os.PathLike, shape: np.ndarray | None = None,
+                 body_model_path: str | os.PathLike | None = None
+                 ) -> tuple[np.ndarray, str, np.ndarray]:
+    """Bone transforms (N, J, 4, 4) float64, body-model name and shape of a motion.npz; with
+    `shape`, the same poses applied to another person of that body model. An SMPL-family
+    motion needs its model file (`body_model_path`)."""
+    motion = load_motion(motion_path)
+    name = str(motion["body_model"])
+    gender = {"gender": str(motion["gender"])} if "gender" in motion and name != "anny" else {}
+    body = load_body_model(name, body_model_path, **gender)
+    params = body.params_from_motion(motion, str(motion_path))
+    if shape is not None:
+        params["shape"] = torch.as_tensor(shape, dtype=params["shape"].dtype)
+    with torch.no_grad():
+        out = body.forward(**params)
+    return (out.bone_transforms.double().cpu().numpy(), body.name,
+            params["shape"].detach().cpu().numpy())

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from ..errors import InputError
-from .proximity import TriangleProximity
+from ..geometry.proximity import TriangleProximity
 
 
 def _as_numpy(x, name: str, shape_tail: tuple, dtype=np.float64) -> np.ndarray:

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .proximity import MeshProximity, sample_surface
+from ..geometry.proximity import MeshProximity, sample_surface
 
 
 @dataclass(frozen=True)
@@ -91,9 +91,9 @@ def icp_similarity(source_verts: np.ndarray, source_faces: np.ndarray,
     total = _matched_moments(points, target_points)
     moved = total.apply(points)
     for _ in range(iterations):
-        closest, dist, _, _ = target.query(moved)
-        keep = dist <= np.quantile(dist, trim)
-        step = umeyama(moved[keep], closest[keep])
+        near = target.query(moved)
+        keep = near.distance <= np.quantile(near.distance, trim)
+        step = umeyama(moved[keep], near.point[keep])
         total = step.compose(total)
         moved = total.apply(points)
         if abs(step.scale - 1.0) < 1e-7 and np.linalg.norm(step.translation) < 1e-7 \

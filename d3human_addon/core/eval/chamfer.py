@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .proximity import MeshProximity, sample_surface
+from ..geometry.proximity import MeshProximity, sample_surface
 
 DEFAULT_SAMPLES = 100_000
 
@@ -74,13 +74,13 @@ def chamfer(result: Surface, truth: Surface, samples: int = DEFAULT_SAMPLES,
     rng = np.random.default_rng(seed)
     points_r, normals_r = sample_surface(result.verts, result.faces, samples, rng)
     points_t, normals_t = sample_surface(truth.verts, truth.faces, samples, rng)
-    _, dist_r, face_r, _ = truth.proximity.query(points_r)
-    _, dist_t, face_t, _ = result.proximity.query(points_t)
-    nc_r = np.abs(np.einsum("ij,ij->i", normals_r, truth.proximity.normals[face_r])).mean()
-    nc_t = np.abs(np.einsum("ij,ij->i", normals_t, result.proximity.normals[face_t])).mean()
-    accuracy = 1000.0 * dist_r.mean()
-    completeness = 1000.0 * dist_t.mean()
-    p90 = 500.0 * (np.percentile(dist_r, 90) + np.percentile(dist_t, 90))
+    near_r = truth.proximity.query(points_r)
+    near_t = result.proximity.query(points_t)
+    nc_r = np.abs(np.einsum("ij,ij->i", normals_r, truth.proximity.normals[near_r.face])).mean()
+    nc_t = np.abs(np.einsum("ij,ij->i", normals_t, result.proximity.normals[near_t.face])).mean()
+    accuracy = 1000.0 * near_r.distance.mean()
+    completeness = 1000.0 * near_t.distance.mean()
+    p90 = 500.0 * (np.percentile(near_r.distance, 90) + np.percentile(near_t.distance, 90))
     return ChamferResult(cd_mm=float(0.5 * (accuracy + completeness)),
                          accuracy_mm=float(accuracy), completeness_mm=float(completeness),
                          p90_mm=float(p90), normal_consistency=float(0.5 * (nc_r + nc_t)))

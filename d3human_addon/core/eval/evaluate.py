@@ -162,8 +162,7 @@ def evaluate(result: str | os.PathLike, seq: str | os.PathLike, align: bool = Fa
 def covered_part(body: Surface, cloth: Surface, radius: float = COVER_RADIUS_M) -> Surface:
     """The faces of `body` whose centroid lies within `radius` of `cloth`."""
     centroids = body.verts[body.faces].mean(axis=1)
-    _, distance, _, _ = cloth.proximity.query(centroids)
-    keep = body.faces[distance < radius]
+    keep = body.faces[cloth.proximity.query(centroids).distance < radius]
     if len(keep) == 0:
         return body
     used, compact = np.unique(keep, return_inverse=True)

@@ -33,11 +33,11 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from ..body.sdf import BodySDF
 from ..errors import OptimizationError
 from .marching_tets import marching_tets
 from .mesh import is_consistently_oriented, is_manifold, is_watertight, remove_unused_vertices
 from .regions import connected_components
+from .sdf import MeshSDF
 from .tetgrid import TetGrid
 
 # Field values this close to zero (in cells) are moved off it, so no output vertex lands on
@@ -130,7 +130,7 @@ def complete_body(grid: TetGrid, verts: torch.Tensor, surface_verts: np.ndarray,
     surface_verts = np.asarray(surface_verts, np.float64)
     surface_faces = np.asarray(surface_faces, np.int64)
     cloth_faces = np.asarray(cloth_faces, bool)
-    surface_sdf = BodySDF(surface_verts, surface_faces)
+    surface_sdf = MeshSDF(surface_verts, surface_faces)
     cloth_points = surface_verts[np.unique(surface_faces[cloth_faces])]
     visible_points = surface_verts[np.unique(surface_faces[~cloth_faces])]
     with torch.no_grad():
@@ -187,7 +187,7 @@ def push_outside(points: np.ndarray, body: CompletedBody, margin: float,
     """
     start = np.asarray(points, np.float64)
     p = start.copy()
-    sdf = BodySDF(body.verts, body.faces)
+    sdf = MeshSDF(body.verts, body.faces)
     moved = np.zeros(len(p), bool)
     for _ in range(iterations):
         signed, closest = sdf.query(p)

@@ -155,35 +155,6 @@ def remove_unused_vertices(verts, faces):
     return np.asarray(verts)[used], remap[faces], np.nonzero(used)[0]
 
 
-def merge_close_vertices(verts, faces, tol: float):
-    """Weld vertices closer than `tol` and drop the faces that collapse.
-
-    Args:
-        verts: (V, 3) float array, metres.
-        faces: (F, 3) integer array.
-        tol: distance in metres.
-    Returns:
-        verts: (V', 3) numpy, the first vertex of each welded group, unused ones dropped.
-        faces: (F', 3) int64 numpy, faces with three distinct vertices only.
-    """
-    from scipy.spatial import cKDTree
-
-    verts = np.asarray(verts.detach().cpu() if isinstance(verts, torch.Tensor) else verts)
-    faces = faces_to_numpy(faces)
-    pairs = cKDTree(verts).query_pairs(tol, output_type="ndarray")
-    n = len(verts)
-    graph = scipy.sparse.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])),
-                                    shape=(n, n))
-    _, comp = scipy.sparse.csgraph.connected_components(graph, directed=False)
-    first = np.full(comp.max() + 1 if n else 0, n, dtype=np.int64)
-    np.minimum.at(first, comp, np.arange(n))
-    faces = first[comp][faces]
-    keep = ((faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2])
-            & (faces[:, 2] != faces[:, 0]))
-    verts, faces, _ = remove_unused_vertices(verts, faces[keep])
-    return verts, faces
-
-
 def _corners(verts, faces):
     if isinstance(verts, torch.Tensor):
         faces = torch.as_tensor(faces, device=verts.device).long()

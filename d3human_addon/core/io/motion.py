@@ -140,12 +140,3 @@ def _pose_problems(pose: np.ndarray) -> list[str]:
                         f"(first: frame {f}, bone {b}, max |R^T R - I| = {error[f, b]:.3g}, "
                         f"det = {det[f, b]:.3g})")
     return problems
-
-
-def motion_frames(arrays: dict[str, np.ndarray]) -> int | None:
-    """Frame count implied by a motion dict (first per-frame key of its model), or None."""
-    model = scalar_string(arrays["body_model"]) if "body_model" in arrays else None
-    for key, spec in SPECS.get(model, {}).items():
-        if spec and spec[0] == "N" and key in arrays and arrays[key].ndim >= 1:
-            return int(arrays[key].shape[0])
-    return None

@@ -11,7 +11,7 @@ import os
 import time
 from pathlib import Path
 
-from ..recon.job import BackgroundTask, Event
+from ..tasks import BackgroundTask, Event
 from .settings import PrepareSettings
 
 

@@ -59,7 +59,7 @@ def prepare_sequence(video: str | os.PathLike, out: str | os.PathLike,
     Raises:
         InputError: unreadable video, no person, person leaving the view (unless
             `drop_flagged`), too few usable frames; ConfigError: MediaPipe missing;
-        Cancelled (core.recon.job) when `cancel` was set. Nothing is left at `out` then.
+        Cancelled (core.tasks) when `cancel` was set. Nothing is left at `out` then.
     """
     settings = settings or PrepareSettings()
     settings.check()

@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
-from ..recon.job import Cancelled
+from ..tasks import Cancelled
 
 # Stages in order, with their share of the total time (for a single overall fraction).
 STAGES = (("frames", 0.02), ("detect", 0.08), ("masks", 0.08), ("fit", 0.15),

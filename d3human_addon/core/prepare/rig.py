@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import torch
 
+from ..body.lbs import linear_blend_skinning
 from .landmarks import landmark_regressor
 
 PHENOTYPE_STEP = 0.05
@@ -136,12 +137,6 @@ class FitRig:
             offs.append((mats[p] @ lts[a][..., None])[..., 0] + offs[p])
         return torch.cat([torch.stack(mats, 1), torch.stack(offs, 1)[..., None]], dim=-1)
 
-    def skin(self, points: torch.Tensor, weights: torch.Tensor,
-             transforms: torch.Tensor) -> torch.Tensor:
-        """LBS: points (P, 3) canonical, weights (P, A), transforms (B, A, 3, 4) -> (B, P, 3)."""
-        blended = torch.einsum("pa,barc->bprc", weights, transforms)
-        return torch.einsum("bprc,pc->bpr", blended[..., :3], points) + blended[..., 3]
-
     def landmarks(self, transforms: torch.Tensor, rest_verts: torch.Tensor) -> torch.Tensor:
         """Posed landmark points (B, L, 3), world metres.
 
@@ -160,8 +155,9 @@ class FitRig:
         return torch.einsum("bkrc,kc->bkr", D[..., :3], heads[bones]) + D[..., 3]
 
     def verts(self, transforms: torch.Tensor, rest_verts: torch.Tensor) -> torch.Tensor:
-        """All posed vertices (B, V, 3)."""
-        return self.skin(rest_verts, self.weights, transforms)
+        """All posed vertices (B, V, 3): LBS of rest_verts (V, 3) over the active bones'
+        (B, A, 3, 4) transforms."""
+        return linear_blend_skinning(rest_verts, self.weights, transforms)
 
     def full_rotations(self, rotations: torch.Tensor) -> torch.Tensor:
         """(B, A, 3, 3) active rotations -> (B, J, 3, 3) for `AnnyBody.pose_from_rotations`."""

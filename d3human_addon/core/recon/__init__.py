@@ -1,1 +1,1 @@
-"""core.recon"""
+"""Reconstruction: the request, the Job runner, and its two stages (template/, detail/)."""

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from ..body.lbs import linear_blend_skinning
 from .camera import Camera
 from .rasterizer import get_rasterizer
 from .shading import rasterize_mesh, vertex_normals
@@ -140,15 +141,6 @@ def _depth_image(camera: Camera, verts: np.ndarray, faces: np.ndarray) -> np.nda
     return torch.where(frags.mask[0], depth, torch.full_like(depth, np.inf)).double().numpy()
 
 
-def skin_frames(verts: np.ndarray, weights: np.ndarray, transforms: np.ndarray,
-                offsets: np.ndarray | None = None) -> np.ndarray:
-    """(N, V, 3) LBS of canonical (V, 3) verts (+ per-frame offsets) by (N, J, 4, 4)."""
-    rest = verts[None] + (offsets if offsets is not None else 0.0)
-    blended = np.einsum("vj,njrc->nvrc", weights, transforms[:, :, :3, :])
-    return np.einsum("nvrc,nvc->nvr", blended[..., :3], np.broadcast_to(
-        rest, (len(transforms),) + verts.shape)) + blended[..., 3]
-
-
 def bake_result_textures(result, size: int = 1024, max_frames: int = 12
                          ) -> dict[str, BakedTexture]:
     """Textures of a `core.io.result.ResultFolder`'s body and cloth from its sequence's
@@ -163,15 +155,18 @@ def bake_result_textures(result, size: int = 1024, max_frames: int = 12
     images = np.stack([sequence.image(int(i)) for i in picks])
     camera = Camera(torch.from_numpy(result.K[picks]), torch.from_numpy(
         result.world_to_camera[picks]), result.width, result.height)
-    transforms = result.bone_transforms[picks]
+    transforms = torch.as_tensor(result.bone_transforms[picks], dtype=torch.float64)
 
-    def detail(offsets):
-        return None if offsets is None else offsets[picks]
+    def posed(verts, weights, offsets):
+        """(N, V, 3) float64 world: canonical verts plus the picked frames' offsets, skinned."""
+        rest = torch.as_tensor(verts, dtype=torch.float64)
+        if offsets is not None:
+            rest = rest + torch.as_tensor(offsets[picks], dtype=torch.float64)
+        weights = torch.as_tensor(weights, dtype=torch.float64)
+        return linear_blend_skinning(rest, weights, transforms).numpy()
 
-    body = skin_frames(result.body_verts, result.body_weights, transforms,
-                       detail(result.body_detail))
-    cloth = skin_frames(result.cloth_verts, result.cloth_weights, transforms,
-                        detail(result.cloth_detail))
+    body = posed(result.body_verts, result.body_weights, result.body_detail)
+    cloth = posed(result.cloth_verts, result.cloth_weights, result.cloth_detail)
     both_faces = np.concatenate([result.body_faces, result.cloth_faces + len(body[0])])
     scene = [(np.concatenate([b, c]), both_faces) for b, c in zip(body, cloth)]
     return {"body": bake_texture(result.body_verts, result.body_faces, body, scene, images,

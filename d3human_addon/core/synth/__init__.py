@@ -1,14 +1,8 @@
 """core.synth: synthetic clothed-human sequences with exact ground truth (`d3human synth`).
 
-Pure numpy here; `sequence.prepare` loads the body model (torch) when called. Rendering is
-done by scene/render_synth.py (bpy), which takes the `scene_spec.RenderSpec` built here.
+registry.py declares the garments; garments.py and skirt.py build them over the body (rig.py),
+skinning.py skins them, motion.py moves the body, sequence.py puts it all together (it loads
+the body model, torch, when called). Rendering is done by scene/render_synth.py (bpy), which
+takes the `scene_spec.RenderSpec` built here. Nothing is imported here, so `d3human --help`
+reads the registry without loading numpy.
 """
-
-from .garments import GARMENTS, BodyRig, Garment, build_garment
-from .motion import MOTIONS, NoiseSpec, add_noise, build_rotations
-from .scene_spec import MaterialSpec, MeshTrack, RenderSpec
-from .sequence import SynthConfig, SynthData, prepare, write_ground_truth, write_sequence
-
-__all__ = ["GARMENTS", "MOTIONS", "BodyRig", "Garment", "MaterialSpec", "MeshTrack",
-           "NoiseSpec", "RenderSpec", "SynthConfig", "SynthData", "add_noise", "build_garment",
-           "build_rotations", "prepare", "write_ground_truth", "write_sequence"]

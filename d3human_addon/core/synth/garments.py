@@ -1,11 +1,11 @@
-"""Procedural garments built over a canonical body: t-shirt, long sleeves, shorts, pants, dress.
+"""Procedural garments built over a canonical body, from their entries in registry.py.
 
-A top or bottom is cut out of the body surface along smooth hem lines (the zero level of a
-per-vertex field made from heights and from the arc length along the arm/leg bones), then
-inflated by an ease (looser than the body, loosest at free hems), smoothed and pushed out
-so that it bridges the armpits and crotch instead of folding into them, and given
+A cut piece (top or bottom) is cut out of the body surface along smooth hem lines (the zero
+level of a per-vertex field made from heights and from the arc length along the arm/leg
+bones), then inflated by an ease (looser than the body, loosest at free hems), smoothed and
+pushed out so that it bridges the armpits and crotch instead of folding into them, and given
 procedural wrinkles. The result is an open surface (boundary loops at neck, sleeves, waist,
-legs), outside the body by at least a clearance. The dress is a lofted skirt (skirt.py).
+legs), outside the body by at least a clearance. A skirt piece is lofted instead (skirt.py).
 
 All coordinates are canonical (anny's rest A-pose): Z up, metres, facing -Y, left on +X.
 """
@@ -17,44 +17,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError
-from ..eval.proximity import MeshProximity
+from ..geometry.proximity import MeshProximity
 from . import meshops
-
-GARMENTS = ("tshirt-shorts", "longsleeve-pants", "dress")
-
-ARM_BONES = ("shoulder01", "upperarm", "lowerarm", "wrist", "finger", "metacarpal")
-LEG_BONES = ("upperleg", "lowerleg", "foot", "toe")
-
-
-@dataclass(frozen=True)
-class BodyRig:
-    """What the garment builder needs from the canonical body.
-
-    verts: (V, 3) float64 metres; faces: (F, 3) int64; weights: (V, J) float64 rows sum to 1;
-    bone_labels: J names (anny's); joints: (J, 3) float64 rest bone heads, metres.
-    shell_faces: (F', 3) int64, the outer skin only (no eyeballs or teeth), or None when
-    faces has nothing else.
-    """
-
-    verts: np.ndarray
-    faces: np.ndarray
-    weights: np.ndarray
-    bone_labels: list[str]
-    joints: np.ndarray
-    shell_faces: np.ndarray | None = None
-
-    @property
-    def outer_faces(self) -> np.ndarray:
-        return self.faces if self.shell_faces is None else self.shell_faces
-
-    def joint(self, name: str) -> np.ndarray:
-        return self.joints[self.bone_labels.index(name)]
-
-    def group_weight(self, prefixes: tuple[str, ...], side: str | None) -> np.ndarray:
-        """Summed weight of the bones whose name starts with a prefix (and ends .L/.R)."""
-        cols = [i for i, b in enumerate(self.bone_labels)
-                if b.startswith(prefixes) and (side is None or b.endswith("." + side))]
-        return self.weights[:, cols].sum(axis=1)
+from .registry import GARMENTS, CutSpec, SkirtSpec, SynthGarment
+from .rig import ARM_BONES, LEG_BONES, BodyRig, push_outside
+from .skirt import build_skirt
 
 
 @dataclass(frozen=True)
@@ -62,7 +29,8 @@ class Garment:
     """One garment (possibly several pieces) in canonical space.
 
     verts: (G, 3) float64 metres; faces: (Fg, 3) int64; pieces: (G,) int64 piece id per
-    vertex (0 = top/dress, 1 = bottom); name: the garment option it was built for.
+    vertex (an index into the registry entry's pieces); name: the garment option it was
+    built for (a key of registry.GARMENTS).
     """
 
     verts: np.ndarray
@@ -70,31 +38,6 @@ class Garment:
     pieces: np.ndarray
     name: str
 
-
-@dataclass(frozen=True)
-class PieceSpec:
-    """Hem positions and ease of one piece; lengths in metres, fractions of bone lengths."""
-
-    kind: str                 # "top" | "bottom"
-    sleeve_end: float         # arc-length fraction along shoulder->elbow->wrist (0..2)
-    leg_end: float            # arc-length fraction along hip->knee->ankle (0..2)
-    ease: float               # base offset from the body
-    hem_ease: float           # extra offset reached at the free hems
-    hem_falloff: float        # distance over which the extra ease fades
-    wrinkle: float            # wrinkle amplitude
-
-
-PIECES = {
-    "tshirt": PieceSpec("top", sleeve_end=0.5, leg_end=0, ease=0.018, hem_ease=0.012,
-                        hem_falloff=0.12, wrinkle=0.003),
-    "longsleeve": PieceSpec("top", sleeve_end=1.9, leg_end=0, ease=0.016, hem_ease=0.008,
-                            hem_falloff=0.10, wrinkle=0.003),
-    "shorts": PieceSpec("bottom", sleeve_end=0, leg_end=0.55, ease=0.012, hem_ease=0.014,
-                        hem_falloff=0.12, wrinkle=0.0025),
-    "pants": PieceSpec("bottom", sleeve_end=0, leg_end=1.9, ease=0.012, hem_ease=0.008,
-                       hem_falloff=0.12, wrinkle=0.0025),
-}
-OUTFITS = {"tshirt-shorts": ("tshirt", "shorts"), "longsleeve-pants": ("longsleeve", "pants")}
 
 # A top's hem and a bottom's waistband overlap by this much, so no skin shows between them;
 # the top is looser there than the waistband (which stays snug), so they never touch.
@@ -148,7 +91,7 @@ def _limb_field(rig: BodyRig, bones: tuple[str, ...], chain_names: list[str], en
     return np.where(on_limb, hem - metres, np.inf)
 
 
-def piece_fields(rig: BodyRig, spec: PieceSpec, outfit_overlap: bool) -> tuple[np.ndarray, list]:
+def piece_fields(rig: BodyRig, spec: CutSpec, outfit_overlap: bool) -> tuple[np.ndarray, list]:
     """The hem field of a piece (>= 0 on the piece) and its free-hem fields (for the ease).
 
     Heights are relative to the pelvis (root head) and neck joints, so they follow the
@@ -157,7 +100,7 @@ def piece_fields(rig: BodyRig, spec: PieceSpec, outfit_overlap: bool) -> tuple[n
     z = rig.verts[:, 2]
     pelvis = rig.joint("root")[2]
     free = []
-    if spec.kind == "top":
+    if spec.part == "top":
         neck = rig.joint("neck01")
         # A crew neck: a plane through the neck base, lower at the front (-Y) than the back.
         neckline = (neck[2] - 0.012 + 0.45 * (rig.verts[:, 1] - neck[1])) - z
@@ -199,14 +142,6 @@ def inflate(verts: np.ndarray, faces: np.ndarray, normals: np.ndarray, ease: np.
     return shell
 
 
-def push_outside(points: np.ndarray, body: MeshProximity, minimum: np.ndarray | float) -> np.ndarray:
-    """Move points that are inside the body, or nearer than `minimum` (metres), out to it."""
-    signed, _, direction = body.signed_distance(points)
-    deficit = np.asarray(minimum) - signed
-    deficit = np.where(deficit > 0, deficit, 0.0)
-    return points + deficit[:, None] * direction
-
-
 def wrinkles(verts: np.ndarray, normals: np.ndarray, amplitude: float,
              rng: np.random.Generator) -> np.ndarray:
     """Low-amplitude folds: a few sinusoids of the canonical position along the normal.
@@ -225,7 +160,7 @@ def wrinkles(verts: np.ndarray, normals: np.ndarray, amplitude: float,
     return verts + offset[:, None] * normals
 
 
-def build_piece(rig: BodyRig, body: MeshProximity, spec: PieceSpec, outfit_overlap: bool,
+def build_piece(rig: BodyRig, body: MeshProximity, spec: CutSpec, outfit_overlap: bool,
                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """One top or bottom: cut, inflate, wrinkle, keep outside. Returns verts, faces."""
     field, free = piece_fields(rig, spec, outfit_overlap)
@@ -236,11 +171,11 @@ def build_piece(rig: BodyRig, body: MeshProximity, spec: PieceSpec, outfit_overl
                                                {"normal": normals, "hem": hem, "z": rig.verts[:, 2]})
     verts, faces, attrs = meshops.keep_largest_components(verts, faces, attrs)
     if len(faces) == 0:
-        raise InputError(f"garment piece {spec.kind} came out empty for this body")
+        raise InputError(f"garment piece {spec.part} came out empty for this body")
     normal = attrs["normal"] / np.maximum(np.linalg.norm(attrs["normal"], axis=1, keepdims=True), 1e-12)
     loose = np.clip(1.0 - attrs["hem"] / spec.hem_falloff, 0.0, 1.0) ** 2
     ease = spec.ease + spec.hem_ease * loose
-    if spec.kind == "bottom":
+    if spec.part == "bottom":
         # A snug waistband over the top few centimetres (under the top's hem when layered).
         waist_z = rig.joint("root")[2] + HEM_ABOVE_PELVIS + (OVERLAP if outfit_overlap else 0.0)
         band = np.clip((attrs["z"] - (waist_z - 0.05)) / 0.02, 0.0, 1.0)
@@ -252,22 +187,26 @@ def build_piece(rig: BodyRig, body: MeshProximity, spec: PieceSpec, outfit_overl
 
 
 def build_garment(rig: BodyRig, name: str, seed: int = 0) -> Garment:
-    """The garment `name` (one of GARMENTS) for a canonical body.
+    """The garment `name` (a key of registry.GARMENTS) for a canonical body.
 
     Args:
-        rig: the canonical body.  name: garment option.  seed: wrinkle pattern seed.
+        rig: the canonical body.  name: garment option.  seed: wrinkle and flute seed.
     Returns:
-        Garment in canonical space.
+        Garment in canonical space, its pieces in the registry's order.
     """
+    if name not in GARMENTS:
+        raise InputError(f"unknown garment {name!r}; choose one of {', '.join(GARMENTS)}")
+    garment = GARMENTS[name]
     rng = np.random.default_rng(seed)
     body = MeshProximity(rig.verts, rig.outer_faces)
-    if name == "dress":
-        from .skirt import build_dress
-        verts, faces = build_dress(rig, body, rng)
-        return Garment(verts, faces, np.zeros(len(verts), np.int64), name)
-    if name not in OUTFITS:
-        raise InputError(f"unknown garment {name!r}; choose one of {', '.join(GARMENTS)}")
-    parts = [build_piece(rig, body, PIECES[p], True, rng) for p in OUTFITS[name]]
+    layered = _has_top(garment)
+    parts = [build_skirt(rig, body, piece.shape, rng) if isinstance(piece.shape, SkirtSpec)
+             else build_piece(rig, body, piece.shape, layered, rng) for piece in garment.pieces]
     verts, faces = meshops.concat_meshes(parts)
     pieces = np.concatenate([np.full(len(v), i, np.int64) for i, (v, _) in enumerate(parts)])
     return Garment(verts, faces, pieces, name)
+
+
+def _has_top(garment: SynthGarment) -> bool:
+    """Whether a bottom's waist must rise to tuck under the hem of a top of the same garment."""
+    return any(isinstance(p.shape, CutSpec) and p.shape.part == "top" for p in garment.pieces)

@@ -27,9 +27,11 @@ import numpy as np
 
 from ..errors import InputError
 from ..io.atomic import save_npz, write_json
+from ..io.ply import write_ply
 from . import garments as G
 from .motion import MOTIONS, NoiseSpec, add_noise, build_rotations
-from ..io.ply import write_ply
+from .registry import GARMENTS, SynthGarment
+from .rig import BodyRig
 from .scene_spec import LABEL_BODY, LABEL_CLOTH, MaterialSpec, MeshTrack, RenderSpec
 from .skinning import garment_weights, resolve_collisions
 
@@ -64,8 +66,8 @@ class SynthConfig:
     noise_scale: float = 1.0
 
     def check(self) -> None:
-        if self.garment not in G.GARMENTS:
-            raise InputError(f"--garment {self.garment!r}: choose one of {', '.join(G.GARMENTS)}")
+        if self.garment not in GARMENTS:
+            raise InputError(f"--garment {self.garment!r}: choose one of {', '.join(GARMENTS)}")
         if self.motion not in MOTIONS:
             raise InputError(f"--motion {self.motion!r}: choose one of {', '.join(MOTIONS)}")
         if not 1 <= self.frames <= 10000:
@@ -90,8 +92,8 @@ class SynthData:
     body_faces, cloth_faces: (F, 3) int32.  canonical_body (V, 3), canonical_cloth (G, 3).
     body_frames (N, V, 3), cloth_frames (N, G, 3): posed, world, metres.
     cloth_weights: (G, J).  motion_exact, motion_noisy: motion.npz dicts.
-    K (3, 3), world_to_camera (4, 4) float64.  render: the RenderSpec.  stats: numbers for
-    synth.json.
+    K (3, 3), world_to_camera (4, 4) float64.  render: the RenderSpec.  stats: what
+    synth.json records of the build (sizes, timings, the garment's pieces and cloth kinds).
     """
 
     config: SynthConfig
@@ -141,14 +143,15 @@ def frame_camera(points: np.ndarray, resolution: int, fov_deg: float) -> tuple[n
     return K, world_to_camera
 
 
-def _materials(rng: np.random.Generator, garment: str) -> tuple[MaterialSpec, tuple]:
+def _materials(rng: np.random.Generator, garment: SynthGarment) -> tuple[MaterialSpec, tuple]:
+    """The skin, and one two-colour pattern per garment piece (material slot = piece id)."""
     skin = MaterialSpec("skin", SKIN_TONES[rng.integers(len(SKIN_TONES))], roughness=0.5)
-    picks = rng.choice(len(CLOTH_COLOURS), size=4, replace=False)
+    # At least four colours are drawn whatever the piece count, so a seed keeps its colours.
+    picks = rng.choice(len(CLOTH_COLOURS), size=2 * max(2, len(garment.pieces)), replace=False)
     colour = [CLOTH_COLOURS[i] for i in picks]
-    if garment == "dress":
-        return skin, (MaterialSpec("checker", colour[0], colour[1], scale=14.0, roughness=0.8),)
-    return skin, (MaterialSpec("stripes", colour[0], colour[1], scale=12.0, roughness=0.8),
-                  MaterialSpec("checker", colour[2], colour[3], scale=16.0, roughness=0.8))
+    return skin, tuple(MaterialSpec(piece.pattern, colour[2 * k], colour[2 * k + 1],
+                                    scale=piece.pattern_scale, roughness=0.8)
+                       for k, piece in enumerate(garment.pieces))
 
 
 def _pose(body, rotations, offset, shape) -> "np.ndarray":
@@ -182,14 +185,15 @@ def prepare(config: SynthConfig) -> SynthData:
     shape = torch.as_tensor(phenotype, dtype=torch.float32)
     verts, joints = body.canonical(shape)
     faces = body.faces.cpu().numpy()
-    rig = G.BodyRig(verts.double().numpy(), faces.astype(np.int64),
+    rig = BodyRig(verts.double().numpy(), faces.astype(np.int64),
                     body.skinning_weights().double().cpu().numpy(), list(body.bone_names),
                     joints.double().numpy(), body.shell_faces().cpu().numpy().astype(np.int64))
+    entry = GARMENTS[config.garment]
     garment = G.build_garment(rig, config.garment, seed=config.seed)
     weights = garment_weights(garment, rig)
 
-    leg_scale = 0.5 if config.garment == "dress" else 1.0
-    rotations, offset = build_rotations(rig.bone_labels, config.frames, config.motion, leg_scale)
+    rotations, offset = build_rotations(rig.bone_labels, config.frames, config.motion,
+                                        entry.leg_motion_scale)
     noisy_rot, noisy_off, noisy_shape = add_noise(rotations, offset, phenotype, rig.bone_labels,
                                                   config.noise.scaled(config.noise_scale), rng)
     with torch.no_grad():
@@ -209,7 +213,7 @@ def prepare(config: SynthConfig) -> SynthData:
                                       config.resolution, config.fov_deg)
     blender = to_blender(Camera(torch.from_numpy(K), torch.from_numpy(world_to_camera),
                                 config.resolution, config.resolution))
-    skin, cloth_materials = _materials(rng, config.garment)
+    skin, cloth_materials = _materials(rng, entry)
     piece_of_face = garment.pieces[garment.faces[:, 0]].astype(np.int32)
     tracks = (
         MeshTrack("Body", LABEL_BODY, faces.astype(np.int32), body_frames.astype(np.float32),
@@ -223,6 +227,10 @@ def prepare(config: SynthConfig) -> SynthData:
     stats = {"phenotype": phenotype.tolist(), "noisy_phenotype": noisy_shape.tolist(),
              "body_vertices": int(len(rig.verts)), "cloth_vertices": int(len(garment.verts)),
              "cloth_faces": int(len(garment.faces)),
+             # canonical_cloth.ply holds the pieces in this order, each a run of vertices
+             "pieces": [{"name": piece.name, "cloth_kind": piece.cloth_kind,
+                         "vertices": int(np.count_nonzero(garment.pieces == k))}
+                        for k, piece in enumerate(entry.pieces)],
              "max_collision_push_m": pushed, "prepare_seconds": time.perf_counter() - tic}
     return SynthData(config, faces.astype(np.int32), garment.faces.astype(np.int32),
                      rig.verts.astype(np.float32), garment.verts.astype(np.float32),

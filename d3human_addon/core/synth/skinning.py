@@ -1,8 +1,8 @@
 """Skinning weights of the synthetic garments, and posing them frame by frame.
 
 Weights come from the closest point of the canonical body (barycentric), smoothed over the
-garment surface (DESIGN.md section 4, "Skinning"); a skirt's are also blended towards the
-root below the hips, so it hangs between the legs instead of splitting with them. After
+garment surface (DESIGN.md section 4, "Skinning"); a skirt piece's are also blended towards
+the root below the hips, so it hangs between the legs instead of splitting with them. After
 skinning, cloth that a bent limb pushed into the body is moved back out (a stand-in for
 collision handling), so the ground truth never has cloth inside skin.
 """
@@ -11,11 +11,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..eval.proximity import MeshProximity
+from ..geometry.proximity import MeshProximity
 from . import meshops
-from .garments import BodyRig, Garment
+from .garments import Garment
+from .registry import GARMENTS, SkirtSpec
+from .rig import BodyRig
+from .skirt import skirt_heights
 
-SKIRT_ROOT_BLEND = 0.5     # share of the root's weight at the hem
 EXTRA_SMOOTHING = 10       # Laplacian rounds after the transfer
 POSED_CLEARANCE = 0.003    # metres, cloth kept at least this far outside the posed body
 
@@ -24,8 +26,8 @@ def garment_weights(garment: Garment, rig: BodyRig) -> np.ndarray:
     """Skinning weights (G, J) float64, rows summing to 1, for a garment of `build_garment`.
 
     `core.body.skin_transfer.transfer_skin_weights` (closest body point, then smoothed over
-    the garment), smoothed EXTRA_SMOOTHING more rounds; for the dress the weights are then blended towards the root below the
-    hips, up to SKIRT_ROOT_BLEND at the hem.
+    the garment), smoothed EXTRA_SMOOTHING more rounds; on a skirt piece the weights are then
+    blended towards the root below the hips, up to its SkirtSpec.root_blend at the hem.
     """
     from ..body.skin_transfer import transfer_skin_weights
 
@@ -36,13 +38,14 @@ def garment_weights(garment: Garment, rig: BodyRig) -> np.ndarray:
     # spread that jump, otherwise a raised arm stretches single edges several times over.
     weights = meshops.smooth(weights, meshops.smoothing_operator(garment.faces, len(weights)),
                              EXTRA_SMOOTHING)
-    if garment.name == "dress":
-        from .skirt import dress_heights
-
-        _, hip, bottom = dress_heights(rig)
-        blend = SKIRT_ROOT_BLEND * np.clip((hip - garment.verts[:, 2]) / (hip - bottom), 0.0, 1.0)
-        root = np.zeros(weights.shape[1])
-        root[rig.bone_labels.index("root")] = 1.0
+    root = np.zeros(weights.shape[1])
+    root[rig.bone_labels.index("root")] = 1.0
+    for k, piece in enumerate(GARMENTS[garment.name].pieces):
+        if not isinstance(piece.shape, SkirtSpec):
+            continue
+        _, hip, bottom = skirt_heights(rig, piece.shape)
+        below = np.clip((hip - garment.verts[:, 2]) / (hip - bottom), 0.0, 1.0)
+        blend = np.where(garment.pieces == k, piece.shape.root_blend * below, 0.0)
         weights = (1.0 - blend[:, None]) * weights + blend[:, None] * root[None]
     weights = np.clip(weights, 0.0, None)
     return weights / weights.sum(axis=1, keepdims=True)

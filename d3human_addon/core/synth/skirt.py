@@ -1,4 +1,4 @@
-"""The dress: a strapless tube from the chest to above the knees, flaring below the hips.
+"""A skirt piece (registry.SkirtSpec), e.g. the dress: a tube flaring below the hips.
 
 It is lofted rather than cut from the body, because a skirt spans the gap between the legs.
 Each ring is the convex hull of the body's cross-section at its height (arms left out),
@@ -11,14 +11,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..eval.proximity import MeshProximity
-from .garments import ARM_BONES, BodyRig, push_outside
+from ..geometry.proximity import MeshProximity
+from .registry import SkirtSpec
+from .rig import ARM_BONES, BodyRig, push_outside
 
 RING_SPACING = 0.012       # metres between rings
 ANGLES = 128               # vertices per ring
-TOP_EASE, HIP_EASE = 0.012, 0.02
-FLARE_DEG = 14.0
-FLUTES, FLUTE_DEPTH = 9, 0.012
 
 
 def _hull_radius(points: np.ndarray, theta: np.ndarray, directions: int = 256) -> np.ndarray:
@@ -52,18 +50,18 @@ def _smooth_rows(values: np.ndarray, iterations: int) -> np.ndarray:
     return values
 
 
-def dress_heights(rig: BodyRig) -> tuple[float, float, float]:
-    """(top, hip, bottom) heights of the dress, metres, from the body's joints."""
-    top = rig.joint("upperarm01.L")[2] - 0.14
-    hip = rig.joint("upperleg01.L")[2] - 0.04
-    bottom = rig.joint("lowerleg01.L")[2] + 0.07
+def skirt_heights(rig: BodyRig, spec: SkirtSpec) -> tuple[float, float, float]:
+    """(top, hip, bottom) heights of the skirt, metres, from the body's joints."""
+    top = rig.joint("upperarm01.L")[2] - spec.top_below_shoulder
+    hip = rig.joint("upperleg01.L")[2] - spec.hip_below_hip_joint
+    bottom = rig.joint("lowerleg01.L")[2] + spec.hem_above_knee
     return float(top), float(hip), float(bottom)
 
 
-def build_dress(rig: BodyRig, body: MeshProximity,
+def build_skirt(rig: BodyRig, body: MeshProximity, spec: SkirtSpec,
                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """The dress surface in canonical space: verts (G, 3) float64, faces (F, 3) int64."""
-    top, hip, bottom = dress_heights(rig)
+    """The skirt surface in canonical space: verts (G, 3) float64, faces (F, 3) int64."""
+    top, hip, bottom = skirt_heights(rig, spec)
     rings = int(np.ceil((top - bottom) / RING_SPACING)) + 1
     z = np.linspace(top, bottom, rings)
     theta = np.linspace(0.0, 2.0 * np.pi, ANGLES, endpoint=False)
@@ -78,13 +76,16 @@ def build_dress(rig: BodyRig, body: MeshProximity,
     radius = _smooth_rows(_circular_smooth(radius, 4, axis=1), 2)
     below = np.clip((hip - z) / max(hip - bottom, 1e-6), 0.0, 1.0)
     above = np.clip((top - z) / max(top - hip, 1e-6), 0.0, 1.0)
-    radius += TOP_EASE + (HIP_EASE - TOP_EASE) * np.where(z > hip, above, 1.0)[:, None]
+    taper = np.where(z > hip, above, 1.0)[:, None]
+    radius += spec.top_ease + (spec.hip_ease - spec.top_ease) * taper
     hip_ring = radius[np.argmin(np.abs(z - hip))]
-    flare = hip_ring[None, :] + np.tan(np.radians(FLARE_DEG)) * np.clip(hip - z, 0, None)[:, None]
+    drop = np.clip(hip - z, 0, None)[:, None]
+    flare = hip_ring[None, :] + np.tan(np.radians(spec.flare_deg)) * drop
     radius = np.where((z < hip)[:, None], np.maximum(radius, flare), radius)
     radius = _smooth_rows(radius, 3)
     phase = rng.uniform(0, 2 * np.pi)
-    radius += FLUTE_DEPTH * below[:, None] ** 1.5 * 0.5 * (1 + np.sin(FLUTES * theta + phase))[None]
+    wave = (1 + np.sin(spec.flutes * theta + phase))[None]
+    radius += spec.flute_depth * below[:, None] ** 1.5 * 0.5 * wave
 
     verts = np.stack([centre[0] + radius * np.cos(theta)[None],
                       centre[1] + radius * np.sin(theta)[None],

@@ -76,7 +76,7 @@ def finished_stage(folder, name):
     try:
         info = json.loads(info_path.read_text())
     except (OSError, ValueError):
-        info = {"timings": {}}
+        info = {"format": "d3human-result", "timings": {}}
     info["timings"][name] = {"total_s": 1.0}
     info_path.write_text(json.dumps(info))
     (folder / f"stage_{name}.done").write_text("done\n")

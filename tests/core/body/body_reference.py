@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import trimesh
 from scipy.spatial.transform import Rotation
 
 SMPL_PARENTS = [-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 20, 21]
@@ -53,28 +52,3 @@ def smpl_reference(arrays, betas, pose, trans=None):
         a[:3, 3] -= g[:3, :3] @ joints[j]
         out += arrays["weights"][:, j:j + 1] * (v_posed @ a[:3, :3].T + a[:3, 3])
     return out + (0 if trans is None else np.asarray(trans))
-
-
-def closest_distance_bruteforce(verts, faces, points):
-    """Distance of each point to the mesh, every triangle tried (trimesh's triangle routine)."""
-    tri = np.asarray(verts, float)[np.asarray(faces)]
-    out = np.empty(len(points))
-    for i, p in enumerate(np.asarray(points, float)):
-        cp = trimesh.triangles.closest_point(tri, np.repeat(p[None], len(tri), 0))
-        out[i] = np.linalg.norm(cp - p, axis=1).min()
-    return out
-
-
-def winding_number(verts, faces, points, chunk: int = 64):
-    """Generalized winding number (Van Oosterom-Strackee solid angles), brute force."""
-    tri = np.asarray(verts, float)[np.asarray(faces)]
-    out = np.zeros(len(points))
-    for s in range(0, len(points), chunk):
-        p = np.asarray(points, float)[s:s + chunk, None]
-        a, b, c = tri[None, :, 0] - p, tri[None, :, 1] - p, tri[None, :, 2] - p
-        la, lb, lc = (np.linalg.norm(x, axis=2) for x in (a, b, c))
-        det = np.einsum("pfi,pfi->pf", a, np.cross(b, c))
-        dots = (np.einsum("pfi,pfi->pf", a, b) * lc + np.einsum("pfi,pfi->pf", b, c) * la
-                + np.einsum("pfi,pfi->pf", c, a) * lb)
-        out[s:s + chunk] = np.arctan2(det, la * lb * lc + dots).sum(1) / (2 * np.pi)
-    return out

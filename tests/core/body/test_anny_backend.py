@@ -1,7 +1,5 @@
 """anny backend: our LBS against anny's own forward, poses, helpers, motion.npz."""
 
-import copy
-
 import numpy as np
 import pytest
 import torch
@@ -11,12 +9,6 @@ from d3human_addon.core.body import load_body_model, load_motion, save_motion
 from d3human_addon.core.body.anny_backend import PHENOTYPE_LABELS
 from d3human_addon.core.body.rotations import axis_angle_to_matrix
 from d3human_addon.core.errors import InputError
-
-
-@pytest.fixture(scope="module")
-def anny64(anny_body):
-    """anny's own model in float64: an independent forward (its own kinematics and LBS)."""
-    return copy.deepcopy(anny_body._anny).to(torch.float64)
 
 
 def random_case(body, seed, batch=3, scale=0.4):

@@ -5,7 +5,7 @@ import trimesh
 
 from d3human_addon.core.body.garment_swap import (resolve_collisions, swap_garment,
                                                   transfer_through_body)
-from d3human_addon.core.body.sdf import BodySDF
+from d3human_addon.core.geometry.sdf import MeshSDF
 
 
 def sphere(radius=0.3, subdivisions=3):
@@ -34,7 +34,7 @@ def test_collisions_are_pushed_out_to_the_clearance():
     body_v, body_f = sphere(0.3)
     garment_v, garment_f = sphere(0.305, subdivisions=3)
     garment_v = garment_v + [0.02, 0, 0]  # one side sinks 1.5 cm into the body
-    sdf = BodySDF(body_v, body_f)
+    sdf = MeshSDF(body_v, body_f)
     assert sdf(garment_v).min() < -0.01
     fixed = resolve_collisions(garment_v, garment_f, sdf, clearance=0.005)
     assert sdf(fixed).min() > 0.005 - 1e-6

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from d3human_addon.core.body.proximity import TriangleProximity
 from d3human_addon.core.body.skin_transfer import transfer_skin_weights
 from d3human_addon.core.errors import InputError
+from d3human_addon.core.geometry.proximity import TriangleProximity
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,7 @@ import trimesh
 
 from d3human_addon.core.eval.align import Similarity, icp_similarity, umeyama
 from d3human_addon.core.eval.chamfer import Surface, chamfer
-from d3human_addon.core.eval.proximity import MeshProximity
+from d3human_addon.core.geometry.proximity import MeshProximity
 
 
 def plane(size=1.0, n=20, z=0.0):

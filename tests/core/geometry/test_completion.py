@@ -3,8 +3,8 @@
 import numpy as np
 import trimesh
 
-from d3human_addon.core.body.sdf import BodySDF
 from d3human_addon.core.geometry.completion import CompletedBody, push_outside
+from d3human_addon.core.geometry.sdf import MeshSDF
 
 
 def test_push_outside_moves_only_points_inside_or_too_close():
@@ -20,7 +20,7 @@ def test_push_outside_moves_only_points_inside_or_too_close():
                             np.full(100, 0.13)])     # well outside: must not move
     points = directions * radii[:, None]
     moved, count, largest = push_outside(points, body, margin=0.002)
-    distance = BodySDF(body.verts, body.faces)(moved)
+    distance = MeshSDF(body.verts, body.faces)(moved)
     assert count == 200
     assert distance.min() > 0.0019
     np.testing.assert_allclose(moved[200:], points[200:], atol=1e-6)

@@ -48,17 +48,3 @@ def test_remove_unused_vertices_numpy_and_torch():
     tv = torch.tensor(v, requires_grad=True)
     nv, nf, idx = mesh.remove_unused_vertices(tv, torch.tensor(f))
     assert nf.tolist() == [[2, 0, 1]] and nv.requires_grad
-
-
-def test_merge_close_vertices_welds_a_triangle_soup():
-    m, v, f = icosphere()
-    soup_v = v[f].reshape(-1, 3) + 1e-9
-    soup_f = np.arange(len(soup_v)).reshape(-1, 3)
-    assert not mesh.is_watertight(soup_f)
-    wv, wf = mesh.merge_close_vertices(soup_v, soup_f, tol=1e-6)
-    assert len(wv) == len(v) and mesh.is_watertight(wf) and mesh.is_manifold(wf)
-    np.testing.assert_allclose(mesh.signed_volume(wv, wf), m.volume, rtol=1e-9)
-    # A face whose corners weld together disappears.
-    tiny = np.array([[0, 0, 0], [1e-9, 0, 0], [0, 1e-9, 0], [1, 0, 0], [0, 1, 0]])
-    _, faces = mesh.merge_close_vertices(tiny, [[0, 1, 2], [0, 3, 4]], tol=1e-6)
-    assert faces.tolist() == [[0, 1, 2]]

@@ -8,7 +8,7 @@ import pytest
 
 from d3human_addon.core.errors import ConfigError, InputError
 from d3human_addon.core.prepare import FitSettings, PrepareSettings, prepare_sequence
-from d3human_addon.core.recon.job import Cancelled
+from d3human_addon.core.tasks import Cancelled
 
 
 def _write_video(path, frames, fps=30):

@@ -29,3 +29,20 @@ def sequence_copy(small_sequence, tmp_path):
     target = tmp_path / "seq"
     shutil.copytree(small_sequence, target)
     return target
+
+
+def request(sequence, out, **fields):
+    """A CPU ReconstructRequest (tests run where CUDA may exist but is not wanted)."""
+    from d3human_addon.core.recon.request import ReconstructRequest
+
+    return ReconstructRequest(sequence=sequence, out=out, **dict({"device": "cpu"}, **fields))
+
+
+def stage_input(sequence):
+    """The SequenceInput a stage takes, for a validated sequence folder, on the CPU."""
+    import torch
+
+    from d3human_addon.core.io.sequence import load_sequence
+    from d3human_addon.core.recon.shared.targets import SequenceInput
+
+    return SequenceInput(load_sequence(sequence), torch.device("cpu"))

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 import torch
 
-from d3human_addon.core.body.sdf import BodySDF
 from d3human_addon.core.errors import OptimizationError
 from d3human_addon.core.geometry.completion import boundary_vertices, complete_body
 from d3human_addon.core.geometry.marching_tets import marching_tets
 from d3human_addon.core.geometry.mesh import is_manifold, is_watertight, signed_volume
+from d3human_addon.core.geometry.sdf import MeshSDF
 from d3human_addon.core.geometry.tetgrid import build_band_grid
 
 CELL = 0.02
@@ -55,8 +55,8 @@ def test_completion_is_watertight_manifold_and_inside_the_garment(scene):
     assert np.abs(radius[bottom] - 0.3).max() < 0.004
     # No garment point inside the body; away from the seam the hidden body keeps clearance.
     cloth = v[np.unique(f[cloth_faces])]
-    assert BodySDF(done.verts, done.faces)(cloth).min() > 0
-    assert BodySDF(done.verts, done.faces)(cloth[cloth[:, 2] > 0.08]).min() > 0.0039
+    assert MeshSDF(done.verts, done.faces)(cloth).min() > 0
+    assert MeshSDF(done.verts, done.faces)(cloth[cloth[:, 2] > 0.08]).min() > 0.0039
     assert done.visible.dtype == bool and done.visible.any() and not done.visible.all()
 
 

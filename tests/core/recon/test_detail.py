@@ -17,15 +17,17 @@ import pytest
 import torch
 import trimesh
 
-from d3human_addon.core.body.sdf import BodySDF
 from d3human_addon.core.eval.evaluate import evaluate, read_mesh
 from d3human_addon.core.geometry.regions import boundary_loops
 from d3human_addon.core.geometry.mesh import is_watertight
-from d3human_addon.core.recon.detail import DetailStage
-from d3human_addon.core.recon.detail_settings import load_detail_settings
+from d3human_addon.core.geometry.sdf import MeshSDF
+from d3human_addon.core.recon.detail.stage import DetailStage
+from d3human_addon.core.recon.detail.settings import load_detail_settings
 from d3human_addon.core.recon.job import Job
-from d3human_addon.core.recon.outputs import write_ply
-from d3human_addon.core.recon.reconstruct import make_job
+from d3human_addon.core.io.ply import write_ply
+from d3human_addon.core.recon.request import make_job
+
+from .conftest import request, stage_input
 
 STAGE1 = {"resolution": 80, "frames_per_step": 2, "steps": 25,
           "grid": {"cell": 0.03, "margin": 0.09}, "extract": {"previews": 0}}
@@ -35,8 +37,8 @@ SAMPLES = 20000
 @pytest.fixture(scope="module")
 def stage1(small_sequence, tmp_path_factory):
     out = tmp_path_factory.mktemp("detail") / "stage1"
-    make_job(small_sequence, out, "quick", "cpu", stages="template", overrides=STAGE1,
-             checkpoint_every=0).run()
+    make_job(request(small_sequence, out, stages="template", overrides=STAGE1,
+                     checkpoint_every=0)).run()
     return out
 
 
@@ -55,8 +57,8 @@ def _write_frames(stage, folder, offsets=None):
     n = stage.targets.frames
     for i in range(n):
         f = torch.tensor([i])
-        off = offsets or (torch.zeros(1, len(stage.cloth_verts), 3),
-                          torch.zeros(1, len(stage.body_verts), 3))
+        off = offsets or (torch.zeros(1, len(stage.scene.cloth_verts), 3),
+                          torch.zeros(1, len(stage.scene.body_verts), 3))
         with torch.no_grad():
             cloth, body, _ = stage.posed(f, off, stage.base_transforms[f])
         write_ply(folder / "frames" / f"cloth_{i:06d}.ply", cloth[0].numpy(), stage.cloth_faces_np)
@@ -79,7 +81,7 @@ def test_detail_outputs_over_an_injected_wave(stage1, small_sequence, tmp_path):
 
     folder = _copy_with_cloth(stage1, tmp_path / "r", wave)
     settings = load_detail_settings("quick", {"steps": 20})
-    stage = DetailStage(folder, settings)
+    stage = DetailStage(folder, stage_input(small_sequence), settings)
     before_dir = tmp_path / "before"
     _write_frames(stage, before_dir)
     before = evaluate(before_dir, small_sequence, samples=SAMPLES, baseline=False)
@@ -90,8 +92,8 @@ def test_detail_outputs_over_an_injected_wave(stage1, small_sequence, tmp_path):
     # Outputs: offsets of every frame, meshes with the templates' topology, the report.
     n = stage.targets.frames
     with np.load(folder / "detail.npz", allow_pickle=False) as z:
-        assert z["cloth_offsets"].shape == (n, len(stage.cloth_verts), 3)
-        assert z["body_offsets"].shape == (n, len(stage.body_verts), 3)
+        assert z["cloth_offsets"].shape == (n, len(stage.scene.cloth_verts), 3)
+        assert z["body_offsets"].shape == (n, len(stage.scene.body_verts), 3)
         assert z["cloth_offsets"].dtype == np.float32
     _, cloth_f = read_mesh(folder / "frames" / f"cloth_{n - 1:06d}.ply")
     _, body_f = read_mesh(folder / "frames" / f"body_{n - 1:06d}.ply")
@@ -128,13 +130,13 @@ def _inside_count(folder, frames):
     for i in range(frames):
         bv, bf = read_mesh(folder / "frames" / f"body_{i:06d}.ply")
         cv, _ = read_mesh(folder / "frames" / f"cloth_{i:06d}.ply")
-        total += int((BodySDF(bv, bf)(cv) < 0).sum())
+        total += int((MeshSDF(bv, bf)(cv) < 0).sum())
     return total
 
 
-def test_collision_removes_injected_penetrations(stage1, tmp_path):
+def test_collision_removes_injected_penetrations(stage1, small_sequence, tmp_path):
     body_v, body_f = read_mesh(stage1 / "template" / "body.ply")
-    sdf = BodySDF(body_v, body_f)
+    sdf = MeshSDF(body_v, body_f)
 
     def push_in(v, mesh):
         near = sdf.proximity.query(v)
@@ -150,7 +152,7 @@ def test_collision_removes_injected_penetrations(stage1, tmp_path):
     settings = load_detail_settings("quick", {
         "steps": 30, "weights": off, "optim": {"lr_network": 5e-3, "warmup_steps": 5},
         "refine": {"pose": False, "translation": False}})
-    stage = DetailStage(folder, settings)
+    stage = DetailStage(folder, stage_input(small_sequence), settings)
     _write_frames(stage, tmp_path / "before")
     injected = _inside_count(tmp_path / "before", stage.targets.frames)
     assert injected > 100
@@ -162,18 +164,19 @@ def test_collision_removes_injected_penetrations(stage1, tmp_path):
     assert _inside_count(folder, stage.targets.frames) == 0
 
 
-def test_detail_is_deterministic_and_resumes_from_a_checkpoint(stage1, tmp_path):
+def test_detail_is_deterministic_and_resumes_from_a_checkpoint(stage1, small_sequence,
+                                                               tmp_path):
     folder = tmp_path / "r"
     shutil.copytree(stage1, folder)
     settings = load_detail_settings("quick", {"steps": 3})
-    a = DetailStage(folder, settings)
+    a = DetailStage(folder, stage_input(small_sequence), settings)
     first = [a.step(i) for i in range(3)]
-    b = DetailStage(folder, settings)
+    b = DetailStage(folder, stage_input(small_sequence), settings)
     b.step(0)
     b.step(1)
     path = tmp_path / "ck.pt"
     torch.save({"stage": b.state_dict()}, path)
-    c = DetailStage(folder, settings)
+    c = DetailStage(folder, stage_input(small_sequence), settings)
     c.load_state_dict(torch.load(path, weights_only=True)["stage"])
     assert c.step(2) == first[2]
     assert b.step(2) == first[2]
@@ -183,7 +186,7 @@ def test_command_line_runs_both_stages_by_default_and_detail_alone(stage1, small
                                                                    tmp_path):
     from d3human_addon.cli import main
 
-    job = make_job(small_sequence, tmp_path / "default", "quick", "cpu")
+    job = make_job(request(small_sequence, tmp_path / "default"))
     assert [name for name, _ in job.stages] == ["template", "detail"]
     folder = tmp_path / "r"
     shutil.copytree(stage1, folder)

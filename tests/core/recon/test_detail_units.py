@@ -6,13 +6,13 @@ import pytest
 import torch
 import trimesh
 
-from d3human_addon.core.body.sdf import BodySDF
 from d3human_addon.core.errors import ConfigError
-from d3human_addon.core.recon import detail_losses as D
-from d3human_addon.core.recon.deform import DetailModel, positional_encoding
-from d3human_addon.core.recon.detail import frame_schedule
-from d3human_addon.core.recon.detail_outputs import _ray_out
-from d3human_addon.core.recon.detail_settings import load_detail_settings
+from d3human_addon.core.geometry.sdf import MeshSDF
+from d3human_addon.core.recon.detail import losses as D
+from d3human_addon.core.recon.detail.deform import DetailModel, positional_encoding
+from d3human_addon.core.recon.detail.stage import frame_schedule
+from d3human_addon.core.recon.detail.collision import _ray_out
+from d3human_addon.core.recon.detail.settings import load_detail_settings
 from d3human_addon.core.render.camera import Camera
 from d3human_addon.core.render.shading import rasterize_mesh
 
@@ -95,7 +95,7 @@ def test_collision_distance_matches_exact_sdf():
     radii = 0.1 + torch.rand(200, 1, generator=gen) * 0.02 - 0.01
     points = dirs * radii
     d = D.collision_distance(points[None], v[None], normals[None])[0]
-    exact = torch.from_numpy(BodySDF(v.numpy(), f.numpy())(points.numpy())).float()
+    exact = torch.from_numpy(MeshSDF(v.numpy(), f.numpy())(points.numpy())).float()
     assert float((d - exact).abs().max()) < 5e-4          # metres: the flat-patch error
     assert bool(((d < 0) == (exact < 0))[exact.abs() > 5e-4].all())
     loss = D.collision_loss(torch.tensor([[0.01, 0.005, 0.0, -0.005]]), 0.005)
@@ -147,7 +147,7 @@ def test_last_resolve_pass_searches_past_a_touching_part():
     slab = trimesh.creation.box(extents=(0.05, 0.05, 0.004))
     slab.apply_translation((0.0, 0.0, 0.1025))       # 0.5 mm above the ball, 4 mm thick
     both = trimesh.util.concatenate([ball, slab])
-    sdf = BodySDF(both.vertices, both.faces)
+    sdf = MeshSDF(both.vertices, both.faces)
     top = ball.vertices[ball.vertices[:, 2].argmax()]
     foot, up = top[None], (top / np.linalg.norm(top))[None]
     vertex = foot + 0.0012 * up                        # inside the slab

@@ -5,7 +5,7 @@ import torch
 
 from d3human_addon.core.geometry.hmsdf import BODY, CLOTH
 from d3human_addon.core.geometry.tetgrid import build_band_grid
-from d3human_addon.core.recon import losses as L
+from d3human_addon.core.recon.template import losses as L
 
 
 def sphere_grid(radius=0.2, cell=0.02):

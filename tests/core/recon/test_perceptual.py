@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from d3human_addon.core.errors import InputError
-from d3human_addon.core.recon import perceptual as P
+from d3human_addon.core.recon.detail import perceptual as P
 
 
 def _normals(seed: int, size=(2, 64, 48)) -> torch.Tensor:

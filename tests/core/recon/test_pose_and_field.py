@@ -5,11 +5,11 @@ import pytest
 import torch
 
 from d3human_addon.core.body import BodyModel, load_body_model
+from d3human_addon.core.body.lbs import linear_blend_skinning, sparse_skin_weights
 from d3human_addon.core.body.rotations import axis_angle_to_matrix
 from d3human_addon.core.body.smpl_backend import SMPLBody
 from d3human_addon.core.errors import ConfigError
-from d3human_addon.core.recon.field import skin_sparse, sparse_skin_weights
-from d3human_addon.core.recon.pose import MotionRefiner
+from d3human_addon.core.recon.shared.pose import MotionRefiner
 from tests.core.body.body_reference import make_smpl_arrays
 
 
@@ -67,10 +67,12 @@ def test_sparse_skinning_matches_dense_lbs(anny):
     idx, w = sparse_skin_weights(dense, k=8)
     kept = torch.zeros_like(dense).scatter_(1, idx, w)
     reference = BodyModel.skin(verts, kept, transforms)
-    assert torch.allclose(skin_sparse(verts, idx, w, transforms), reference, atol=1e-5)
+    assert torch.allclose(linear_blend_skinning(verts, w, transforms, idx), reference,
+                          atol=1e-5)
     # 8 bones already reproduce the full weights to well under a millimetre.
     full = BodyModel.skin(verts, dense, transforms)
-    assert (skin_sparse(verts, idx, w, transforms) - full).norm(dim=-1).max() < 1e-3
+    sparse = linear_blend_skinning(verts, w, transforms, idx)
+    assert (sparse - full).norm(dim=-1).max() < 1e-3
     np.testing.assert_allclose(w.sum(1).numpy(), 1.0, atol=1e-6)
 
 

@@ -5,8 +5,8 @@ import dataclasses
 import pytest
 
 from d3human_addon.core.errors import ConfigError
-from d3human_addon.core.recon.settings import (available_profiles, load_settings,
-                                                merge_overrides, parse_override)
+from d3human_addon.core.config import merge_overrides, parse_override
+from d3human_addon.core.recon.template.settings import available_profiles, load_settings
 
 
 def test_every_profile_loads_and_is_frozen():
@@ -31,6 +31,7 @@ def test_overrides_are_typed_and_nested():
     ({"stepz": 3}, "unknown setting"),
     ({"grid": {"cel": 0.1}}, "unknown setting"),
     ({"steps": "many"}, "must be a int"),
+    ({"refine": {"anny_bones": "head"}}, "list of strings"),
     ({"grid": {"margin": 0.001}}, "two cells"),
     ({"weights": {"mask": -1.0}}, "non-negative"),
 ])
@@ -42,3 +43,21 @@ def test_bad_settings_are_config_errors(overrides, message):
 def test_unknown_profile_lists_the_known_ones():
     with pytest.raises(ConfigError, match="quick"):
         load_settings("fastest")
+
+
+def test_the_profile_file_is_the_one_source_of_every_value(tmp_path):
+    """The dataclasses hold no defaults of their own: a key missing from the file's
+    [defaults] is an error naming it, not a silently different value."""
+    from d3human_addon.core.recon.template.settings import PROFILES_PATH
+
+    text = PROFILES_PATH.read_text()
+    assert "\nmax_offset = 0.2" in text
+    broken = tmp_path / "profiles.toml"
+    broken.write_text(text.replace("\nmax_offset = 0.2", "\n"))
+    with pytest.raises(ConfigError, match="grid.max_offset is missing"):
+        load_settings("quick", path=broken)
+    # The panel's profile list and its descriptions come from the same file.
+    from d3human_addon.core.recon.template.settings import profile_descriptions
+
+    assert list(profile_descriptions()) == available_profiles()[:len(profile_descriptions())]
+    assert all(profile_descriptions().values())

@@ -8,17 +8,18 @@ import numpy as np
 import pytest
 import trimesh
 
-from d3human_addon.core.body.sdf import BodySDF
 from d3human_addon.core.errors import InputError, OptimizationError
 from d3human_addon.core.eval.evaluate import evaluate
 from d3human_addon.core.geometry.mesh import is_manifold, is_watertight
 from d3human_addon.core.geometry.regions import boundary_loops
-from d3human_addon.core.recon.job import Cancelled, Job
-from d3human_addon.core.recon.reconstruct import make_job
-from d3human_addon.core.recon.settings import load_settings
-from d3human_addon.core.recon.template import TemplateStage
+from d3human_addon.core.geometry.sdf import MeshSDF
+from d3human_addon.core.recon.job import Job
+from d3human_addon.core.tasks import Cancelled
+from d3human_addon.core.recon.request import make_job
+from d3human_addon.core.recon.template.settings import load_settings
+from d3human_addon.core.recon.template.stage import TemplateStage
 
-from .conftest import SMALL
+from .conftest import SMALL, request, stage_input
 
 E2E_STEPS = 150
 
@@ -31,8 +32,8 @@ def read(path):
 @pytest.fixture(scope="module")
 def e2e_result(small_sequence, tmp_path_factory):
     out = tmp_path_factory.mktemp("e2e") / "result"
-    job = make_job(small_sequence, out, "quick", "cpu", stages="template",
-                   overrides=dict(SMALL, steps=E2E_STEPS))
+    job = make_job(request(small_sequence, out, stages="template",
+                           overrides=dict(SMALL, steps=E2E_STEPS)))
     job.run()
     return out, job.drain()
 
@@ -50,7 +51,7 @@ def test_end_to_end_beats_the_input_body_and_gives_open_cloth_and_closed_body(
     assert is_watertight(body_f) and is_manifold(body_f)
     # No clothing vertex inside the body (canonical space; exact signed distance), and the
     # final push out of the body only touched a few vertices (it is not what separates them).
-    assert BodySDF(body_v, body_f)(cloth_v).min() > 0
+    assert MeshSDF(body_v, body_f)(cloth_v).min() > 0
     # At this 3 cm grid the piecewise-linear body crosses the garment in tight creases by up
     # to ~cell^2 / (8 radius) (7.9 and 14.8 mm measured; 2.3 mm at the quick profile's 2 cm);
     # a body completed outside the garment would push most vertices, and by centimetres.
@@ -108,12 +109,12 @@ def test_cancel_stops_within_one_step_and_resume_matches(small_sequence, tmp_pat
 
     settings = load_settings("quick", dict(SMALL, steps=8))
     reference = tmp_path / "reference"
-    Job(reference, [("template", lambda: TemplateStage(small_sequence, settings))],
+    Job(reference, [("template", lambda: TemplateStage(stage_input(small_sequence), settings))],
         checkpoint_every=0).run()
 
     out = tmp_path / "resumed"
     box = []
-    job = Job(out, [("template", lambda: CancelAt(TemplateStage(small_sequence, settings),
+    job = Job(out, [("template", lambda: CancelAt(TemplateStage(stage_input(small_sequence), settings),
                                                   box, at=3))], checkpoint_every=0)
     box.append(job)
     with pytest.raises(Cancelled):
@@ -123,7 +124,7 @@ def test_cancel_stops_within_one_step_and_resume_matches(small_sequence, tmp_pat
     assert max(e.step for e in events if e.kind == "progress") == 4  # step 3 finished, no more
     checkpoint = torch.load(out / "checkpoint_template.pt", weights_only=True)
     assert checkpoint["next_step"] == 4
-    Job(out, [("template", lambda: TemplateStage(small_sequence, settings))]).run()
+    Job(out, [("template", lambda: TemplateStage(stage_input(small_sequence), settings))]).run()
     # The same meshes: the same faces, vertices within 1e-6 m (a wrong step count or a lost
     # optimizer state moves them by millimetres; a different thread split of a reduction on
     # a loaded machine can change a last digit).
@@ -137,7 +138,7 @@ def test_cancel_stops_within_one_step_and_resume_matches(small_sequence, tmp_pat
 def test_bad_folder_fails_before_any_optimization(sequence_copy, tmp_path):
     shutil.rmtree(sequence_copy / "masks")
     with pytest.raises(InputError, match="masks"):
-        make_job(sequence_copy, tmp_path / "out")
+        make_job(request(sequence_copy, tmp_path / "out"))
 
 
 def test_camera_that_misses_the_masks_is_an_error_event(sequence_copy, tmp_path):
@@ -147,8 +148,8 @@ def test_camera_that_misses_the_masks_is_an_error_event(sequence_copy, tmp_path)
     world_to_camera[0, 3] += 1.0
     camera["world_to_camera"] = world_to_camera.tolist()
     (sequence_copy / "camera.json").write_text(json.dumps(camera))
-    job = make_job(sequence_copy, tmp_path / "out", stages="template",
-                   overrides=dict(SMALL, steps=5))
+    job = make_job(request(sequence_copy, tmp_path / "out", stages="template",
+                           overrides=dict(SMALL, steps=5)))
     job.start()
     job.wait(600)
     events = job.drain()
@@ -159,7 +160,8 @@ def test_camera_that_misses_the_masks_is_an_error_event(sequence_copy, tmp_path)
 def test_a_vanished_surface_names_the_likely_cause(small_sequence):
     import torch
 
-    stage = TemplateStage(small_sequence, load_settings("quick", dict(SMALL, steps=3)))
+    stage = TemplateStage(stage_input(small_sequence),
+                          load_settings("quick", dict(SMALL, steps=3)))
     with torch.no_grad():
         stage.field.sdf.fill_(0.05)          # nothing inside: no zero level anywhere
     with pytest.raises(OptimizationError, match="masks and the camera"):

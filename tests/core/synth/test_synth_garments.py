@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from d3human_addon.core.eval.proximity import MeshProximity
+from d3human_addon.core.geometry.proximity import MeshProximity
 from d3human_addon.core.synth import meshops
 from d3human_addon.core.synth.garments import GARMENTS, BodyRig, build_garment, chain_coordinate
 from d3human_addon.core.synth.motion import NoiseSpec
@@ -79,6 +79,15 @@ def test_open_surface_with_hems(garments, name):
     tri = garment.verts[garment.faces]
     area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
     assert area.min() > 1e-9
+
+
+@pytest.mark.parametrize("name", GARMENTS)
+def test_pieces_follow_the_registry(garments, name):
+    garment = garments[name]
+    count = len(GARMENTS[name].pieces)
+    # Piece k is the k-th entry of the registry, one run of vertices per piece.
+    assert np.array_equal(np.unique(garment.pieces), np.arange(count))
+    assert (np.diff(garment.pieces) >= 0).all()
 
 
 @pytest.mark.parametrize("name", GARMENTS)

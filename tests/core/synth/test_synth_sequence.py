@@ -49,6 +49,12 @@ def test_finishes_quickly_and_validates(synth_run):
         assert (folder / "ground_truth" / name).is_file()
     info = json.loads((folder / "synth.json").read_text())
     assert info["config"]["garment"] == "tshirt-shorts"
+    # The pieces are runs of canonical_cloth.ply's vertices, each with its cloth kind.
+    pieces = info["stats"]["pieces"]
+    assert [(p["name"], p["cloth_kind"]) for p in pieces] == [("tshirt", "shirt"),
+                                                               ("shorts", "shorts")]
+    cloth, _ = read_mesh(folder / "ground_truth" / "canonical_cloth.ply")
+    assert sum(p["vertices"] for p in pieces) == len(cloth)
 
 
 def test_video_holds_every_frame(synth_run):
@@ -125,7 +131,7 @@ def test_motion_files_and_posed_meshes_agree(synth_run):
 
 
 def test_cloth_is_open_and_outside_the_body(synth_run):
-    from d3human_addon.core.eval.proximity import MeshProximity
+    from d3human_addon.core.geometry.proximity import MeshProximity
 
     folder, _, _ = synth_run
     cloth_v, cloth_f = read_mesh(folder / "ground_truth" / "canonical_cloth.ply")

@@ -1,0 +1,1 @@
+"""Stage 2: per-frame detail (stage, losses, settings, outputs, profiles)."""

@@ -1,0 +1,148 @@
+"""The one input of a reconstruction run, and the Job built from it.
+
+    request = ReconstructRequest(sequence="SEQ", out="RESULT", profile="quick")
+    job = make_job(request)    # validates everything first
+    job.run()                  # or job.start(); poll job.drain(); job.cancel()
+
+Every front end (the CLI, the add-on's operator, a batch task) builds a `ReconstructRequest`
+and nothing else reaches `make_job`. Each setting has one source, resolved by the front end
+before the request is made (docs/reconstruction.md, "Where each setting comes from"):
+stage settings from the profile with `overrides` on top; the device, the body-model file,
+the MobileNetV2 weights and the grid cache from the request only.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+from ..errors import ConfigError
+from ..io.result import read_info
+from ..io.sequence import Sequence, load_sequence
+from .detail.settings import load_detail_settings
+from .job import Job
+from .shared.targets import SequenceInput
+from .template.settings import load_settings
+
+STAGES = ("template", "detail")
+
+
+@dataclass(frozen=True)
+class ReconstructRequest:
+    """What to reconstruct, where, and how.
+
+    Attributes:
+        sequence: the sequence folder.  out: the result folder (created; resumed when it
+            holds a checkpoint or finished stages).
+        profile: "quick" | "standard" | "high" (both stages' profile files).
+        stages: stage names to run, in pipeline order.
+        overrides: nested dict over the profile: stage-1 keys at the top, stage-2 keys under
+            "detail" (`merge_overrides(["steps=300", "detail.steps=200"])`).
+        device: "auto" (CUDA when available) | "cpu" | "cuda" | "cuda:N".
+        body_model_path: SMPL/SMPL-X model file or folder (sequences of those models).
+        perceptual_weights: MobileNetV2 weights file or folder for stage 2, tried after the
+            torch hub cache and the weights package.
+        cache_dir: d3human's cache folder (tet grids go in its tetgrids/); None:
+            `~/.cache/d3human`.
+        checkpoint_every: optimizer steps between checkpoints (0: only on cancel).
+    """
+
+    sequence: Path
+    out: Path
+    profile: str = "quick"
+    stages: tuple[str, ...] = STAGES
+    overrides: dict = field(default_factory=dict)
+    device: str = "auto"
+    body_model_path: Path | None = None
+    perceptual_weights: Path | None = None
+    cache_dir: Path | None = None
+    checkpoint_every: int = 100
+
+    def __post_init__(self):
+        def path_or_none(value):
+            return None if value in (None, "") else Path(os.path.expanduser(str(value)))
+
+        object.__setattr__(self, "sequence", Path(self.sequence))
+        object.__setattr__(self, "out", Path(self.out))
+        object.__setattr__(self, "stages", parse_stages(self.stages))
+        # A private copy: the caller's dict changing later cannot change a made request.
+        object.__setattr__(self, "overrides", copy.deepcopy(dict(self.overrides or {})))
+        for name in ("body_model_path", "perceptual_weights", "cache_dir"):
+            object.__setattr__(self, name, path_or_none(getattr(self, name)))
+        if self.checkpoint_every < 0:
+            raise ConfigError(f"checkpoint_every must be >= 0, got {self.checkpoint_every}")
+
+
+def resolve_device(device: str) -> torch.device:
+    """'auto' -> CUDA when available, else CPU; 'cuda' without CUDA is a ConfigError."""
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError("--device cuda: CUDA is not available on this machine "
+                          "(use --device auto or cpu)")
+    try:
+        return torch.device(device)
+    except RuntimeError:
+        raise ConfigError(f"unknown device {device!r}; use auto, cpu or cuda") from None
+
+
+def parse_stages(text: str | list[str] | tuple[str, ...]) -> tuple[str, ...]:
+    """'template' or 'template,detail' -> known stage names, in pipeline order."""
+    names = [s.strip() for s in (text.split(",") if isinstance(text, str) else text) if s.strip()]
+    for name in names:
+        if name not in STAGES:
+            raise ConfigError(f"unknown stage '{name}'; available: {', '.join(STAGES)}")
+    if not names:
+        raise ConfigError("no stage selected; use --stages template,detail")
+    return tuple(s for s in STAGES if s in names)
+
+
+def body_model_options(seq: Sequence) -> dict:
+    """Options of the sequence's body model: an SMPL-family motion's `gender` picks the
+    model file inside a folder of them (SMPL_FEMALE.npz, ...)."""
+    if seq.body_model == "anny":
+        return {}
+    gender = seq.motion.get("gender")
+    return {"gender": gender} if isinstance(gender, str) else {}
+
+
+def make_job(request: ReconstructRequest) -> Job:
+    """Validate everything `request` names and return the Job that writes `request.out`.
+
+    The sequence is validated and opened once here and handed to both stages, which share
+    its decoded frames. Running over a result folder whose stage 1 is done (stages
+    ("detail",), or a resumed run) reuses that stage's outputs.
+
+    Raises:
+        InputError: the sequence folder has errors, its body model needs a model file that
+            is missing, or stage 2 alone is asked for without a stage-1 result (before any
+            optimization).
+        ConfigError: unknown profile, setting, stage or device.
+    """
+    seq = load_sequence(request.sequence)
+    if "template" not in request.stages:
+        read_info(request.out)  # stage 2 alone needs stage 1's result folder
+    overrides = dict(request.overrides)
+    detail_overrides = overrides.pop("detail", None) or {}
+    settings = load_settings(request.profile, overrides)
+    detail_settings = load_detail_settings(request.profile, detail_overrides)
+    device = resolve_device(request.device)
+    data = SequenceInput(seq, device, request.body_model_path, body_model_options(seq))
+    if seq.body_model != "anny":
+        data.body()  # a missing or malformed SMPL file fails now, not in the worker
+    factories = []
+    for name in request.stages:
+        if name == "template":
+            from .template.stage import TemplateStage
+
+            factories.append((name, lambda: TemplateStage(data, settings, request.cache_dir)))
+        elif name == "detail":
+            from .detail.stage import DetailStage
+
+            factories.append((name, lambda: DetailStage(request.out, data, detail_settings,
+                                                        request.perceptual_weights)))
+    return Job(request.out, factories, checkpoint_every=request.checkpoint_every)

@@ -1,0 +1,107 @@
+"""What a stage reports about its run: the final losses (mean of the last steps), PNG
+previews: line plots of losses and per-frame errors, label overlays on the input frames."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ...io.atomic import write_bytes
+
+COLORS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+          (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
+# Overlay colours (RGB) of the label previews.
+CLOTH_RGB = np.array([150, 90, 220], np.float32)
+BODY_RGB = np.array([240, 170, 90], np.float32)
+
+
+def mean_of_last_steps(history: list[list[float]], names: tuple[str, ...],
+                       last: int = 20) -> dict[str, float]:
+    """Each loss's mean over the last `last` rows of a stage's per-step history (one value
+    per name; per-step values are noisy); non-finite means are left out."""
+    if not history:
+        return {}
+    means = np.asarray(history[-last:], dtype=np.float64).mean(0)
+    return {k: float(v) for k, v in zip(names, means) if math.isfinite(v)}
+
+
+def write_png(path: Path, rgb: np.ndarray) -> None:
+    """Write (H, W, 3) uint8 RGB as a PNG (atomically)."""
+    ok, data = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    if ok:
+        write_bytes(path, data.tobytes())
+
+
+def overlay_labels(image: np.ndarray, cloth_mask: np.ndarray, body_mask: np.ndarray
+                   ) -> np.ndarray:
+    """(H, W, 3) uint8 `image` tinted where the (H, W) bool masks are set."""
+    out = image.astype(np.float32)
+    for mask, rgb in ((body_mask, BODY_RGB), (cloth_mask, CLOTH_RGB)):
+        out[mask] = 0.45 * out[mask] + 0.55 * rgb
+    return np.clip(out, 0, 255).astype(np.uint8)
+
+
+def loss_curves(history: list[list[float]], names: tuple[str, ...], title: str
+                ) -> np.ndarray:
+    """Every loss of a stage's per-step `history` (rows of `names`), log scale, each to its
+    own range (a picture of convergence, not of magnitudes)."""
+    data = np.asarray(history, np.float64).reshape(-1, len(names))
+    return plot_series({k: data[:, j].tolist() for j, k in enumerate(names)}, title, log=True)
+
+
+def plot_series(series: dict[str, list[float]], title: str, log: bool = False,
+                size: tuple[int, int] = (720, 400)) -> np.ndarray:
+    """(H, W, 3) uint8 RGB line plot of named series over their index. With `log`, each
+    series is log10-scaled to its own range (convergence shape, not magnitude); otherwise all
+    share one linear axis starting at 0."""
+    W, H = size
+    canvas = np.full((H, W, 3), 255, np.uint8)
+    margin = 40
+    cv2.putText(canvas, title, (margin, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1,
+                cv2.LINE_AA)
+    clean = {k: np.asarray(v, np.float64) for k, v in series.items() if len(v) >= 2}
+    # Terms a run does not use are NaN (or 0) throughout: they get no line and no label.
+    finite = [y[np.isfinite(y)] for y in clean.values()]
+    top = max([f.max() for f in finite if f.size] + [1e-9])
+    row = -1
+    for name, y in clean.items():
+        ok = np.isfinite(y) & ((y > 0) if log else True)
+        if ok.sum() < 2:
+            continue
+        row += 1
+        if log:
+            v = np.log10(y[ok])
+            lo, hi = v.min(), max(v.max(), v.min() + 1e-6)
+        else:
+            v, lo, hi = y[ok], 0.0, top
+        xs = margin + np.nonzero(ok)[0] / max(len(y) - 1, 1) * (W - 2 * margin)
+        ys = H - margin - (v - lo) / (hi - lo) * (H - 2 * margin - 20)
+        color = COLORS[row % len(COLORS)]
+        cv2.polylines(canvas, [np.stack([xs, ys], 1).round().astype(np.int32)], False, color, 1,
+                      cv2.LINE_AA)
+        cv2.putText(canvas, f"{name} {y[ok][-1]:.3g}", (margin + 5, 36 + 14 * row),
+                    cv2.FONT_HERSHEY_SIMPLEX, 0.4, color, 1, cv2.LINE_AA)
+    if not log:
+        cv2.putText(canvas, f"0 .. {top:.3g}", (5, H - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
+                    (0, 0, 0), 1, cv2.LINE_AA)
+    return canvas
+
+
+def preview_frames(count: int, frames: int) -> list[int]:
+    """Up to `count` evenly spaced frame indices out of `frames`."""
+    if count <= 0 or frames <= 0:
+        return []
+    return np.unique(np.linspace(0, frames - 1, min(count, frames)).round().astype(int)).tolist()
+
+
+def write_loss_curves(result_dir: Path, name: str, history: list[list[float]],
+                      loss_names: tuple[str, ...], title: str) -> list[Path]:
+    """previews/<name>.png of a stage's per-step losses (nothing without steps)."""
+    if not history:
+        return []
+    path = result_dir / "previews" / f"{name}.png"
+    write_png(path, loss_curves(history, loss_names, title))
+    return [path]

@@ -1,0 +1,166 @@
+"""Settings of stage 1 (template), as frozen dataclasses loaded from `profiles.toml`.
+
+    settings = load_settings("quick", {"steps": 200, "grid": {"cell": 0.03}})
+    settings.grid.cell, settings.weights.mask
+
+A profile is `[defaults]` with the profile's own keys on top; overrides (from the command
+line or a test) go on top of that. Every key must be known and of the right type, so a typo
+in a config is a `ConfigError`, never a silently ignored value.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+from ...config import load_profile, raise_first_failure, read_profiles
+from ...errors import ConfigError, InputError
+
+PROFILES_PATH = Path(__file__).with_name("profiles.toml")
+
+
+@dataclass(frozen=True)
+class GridSettings:
+    """cell, margin: metres. max_offset: per-vertex offset bound in cells."""
+
+    cell: float
+    margin: float
+    max_offset: float
+
+
+@dataclass(frozen=True)
+class OptimSettings:
+    """Learning rates (Adam) and schedule; see profiles.toml for units."""
+
+    lr_sdf: float
+    lr_offset: float
+    lr_hmsdf: float
+    lr_albedo: float
+    lr_pose: float
+    lr_translation: float
+    lr_shape: float
+    lr_decay: float
+    hmsdf_clamp: float
+    hmsdf_start: float
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """Weight of each loss term in the total (0 switches a term off)."""
+
+    mask: float
+    rgb: float
+    normal: float
+    hmsdf: float
+    eikonal: float
+    hole_opening: float
+    hole_regularization: float
+    hole_epsilon: float
+    hole_opening_margin: float
+    pose_prior: float
+
+
+@dataclass(frozen=True)
+class RefineSettings:
+    """Which motion parameters are refined per frame, and which bones."""
+
+    pose: bool
+    translation: bool
+    shape: bool
+    anny_bones: tuple[str, ...]
+    smpl_bones: tuple[str, ...]
+
+    def bones_for(self, body_model: str) -> tuple[str, ...]:
+        """Bone names refined for `body_model` ("smplx" shares SMPL's body joints)."""
+        return self.anny_bones if body_model == "anny" else self.smpl_bones
+
+
+@dataclass(frozen=True)
+class ExtractSettings:
+    """Mesh extraction: region aggregation, body completion, previews (metres)."""
+
+    cloth_components: int
+    body_components: int
+    min_fraction: float
+    clearance: float
+    visible_depth: float
+    seam_width: float
+    previews: int
+
+
+@dataclass(frozen=True)
+class TemplateSettings:
+    """Everything stage 1 needs. `profile` names where it came from; `description` is its
+    one line for the panel."""
+
+    profile: str
+    seed: int
+    resolution: int
+    frames_per_step: int
+    steps: int
+    grid: GridSettings
+    optim: OptimSettings
+    weights: LossWeights
+    refine: RefineSettings
+    extract: ExtractSettings
+    description: str = ""
+
+    def to_dict(self) -> dict:
+        """Plain JSON-ready dict (tuples become lists)."""
+        return dataclasses.asdict(self)
+
+
+def _validate(s: TemplateSettings) -> None:
+    checks = [
+        (s.resolution >= 16, "resolution must be at least 16 pixels"),
+        (s.frames_per_step >= 1, "frames_per_step must be at least 1"),
+        (s.steps >= 1, "steps must be at least 1"),
+        (s.grid.cell > 0, "grid.cell must be positive"),
+        (s.grid.margin >= 2 * s.grid.cell, "grid.margin must be at least two cells"),
+        (0 <= s.grid.max_offset < 1, "grid.max_offset must be in [0, 1) cells"),
+        (0 < s.optim.lr_decay <= 1, "optim.lr_decay must be in (0, 1]"),
+        (s.optim.hmsdf_clamp > 0, "optim.hmsdf_clamp must be positive"),
+        (0 <= s.optim.hmsdf_start < 1, "optim.hmsdf_start must be in [0, 1)"),
+        (all(getattr(s.weights, f.name) >= 0 for f in dataclasses.fields(s.weights)),
+         "loss weights must be non-negative"),
+        (s.extract.clearance > 0, "extract.clearance must be positive"),
+        (s.extract.cloth_components >= 0 and s.extract.body_components >= 0,
+         "component counts must be >= 0 (0 derives them)"),
+    ]
+    raise_first_failure(checks, f"profile '{s.profile}'")
+
+
+def available_profiles(path: str | Path = PROFILES_PATH) -> list[str]:
+    """Names of the profiles in the settings file, in the file's order (fastest first)."""
+    return list(read_profiles(path).get("profiles", {}))
+
+
+def profile_descriptions(path: str | Path = PROFILES_PATH) -> dict[str, str]:
+    """{profile name: its one-line description}, in the file's order."""
+    return {name: str((table or {}).get("description", ""))
+            for name, table in read_profiles(path).get("profiles", {}).items()}
+
+
+def load_settings(profile: str = "quick", overrides: dict | None = None,
+                  path: str | Path = PROFILES_PATH) -> TemplateSettings:
+    """Stage-1 settings of `profile`, with `overrides` (a nested dict) on top.
+
+    Raises:
+        ConfigError: unknown profile, unknown key, wrong type or an invalid value.
+    """
+    settings = load_profile(TemplateSettings, path, profile, overrides, "")
+    _validate(settings)
+    return settings
+
+
+def template_settings_of(result) -> TemplateSettings:
+    """The resolved stage-1 settings a result folder (`io.result.ResultFolder`) was made
+    with (over its profile, so a setting added since still has its value); InputError
+    naming its result.json when they do not load."""
+    stored = dict(result.template_settings)
+    try:
+        return load_settings(str(stored.pop("profile", "quick")), stored)
+    except ConfigError as exc:
+        raise InputError(f"{result.path / 'result.json'}: config.template does not hold "
+                         f"stage-1 settings of this version ({exc})") from None

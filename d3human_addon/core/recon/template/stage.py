@@ -1,0 +1,298 @@
+"""Stage 1: decoupled template reconstruction, as a `job.Stage`.
+
+Per step: marching tets on the clothed field -> hmSDF on the surface -> LBS of the canonical
+surface to a random batch of frames with the (refined) motion -> rasterization -> losses
+(silhouette, RGB vs albedo, normals, hmSDF labels, eikonal, hole terms, motion prior) ->
+one Adam step on the field and the motion residuals. `finish` extracts the clothing and the
+completed body and writes the result folder (see extract.py and outputs.py).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ...body.lbs import linear_blend_skinning
+from ...body.motion import load_motion
+from ...body.skin_transfer import transfer_skin_weights
+from ...errors import OptimizationError
+from ...geometry.sdf import MeshSDF
+from ...geometry.tetgrid import build_band_grid
+from ...render.shading import rasterize_mesh, vertex_normals
+from ...tasks import Event
+from ..shared.pose import MotionRefiner, write_motion
+from ..shared.reports import mean_of_last_steps, preview_frames, write_loss_curves
+from ..shared.targets import SequenceInput
+from . import losses as L
+from .extract import FittedBody, extract_templates
+from .field import ClothedField, silhouette
+from .outputs import (Rig, RunRecord, write_frames, write_overlays, write_template_record,
+                      write_templates)
+from .settings import TemplateSettings
+
+LOSS_NAMES = ("total", "mask", "rgb", "normal", "hmsdf", "eikonal", "hole_opening",
+              "hole_regularization", "pose_prior")
+# Share of projected body-model vertices that must land on the person masks (all frames).
+MIN_MASK_AGREEMENT = 0.5
+MASK_CHECK_FRAMES = 32  # evenly spaced frames checked
+
+
+class TemplateStage:
+    """The template stage over one sequence (Stage protocol of job.py).
+
+    Args:
+        data: the run's SequenceInput (validated sequence, shared targets, body model).
+        settings: TemplateSettings (a profile plus overrides).
+        cache_dir: d3human's cache folder (the grids go in its tetgrids/); None: the
+            default of `build_band_grid`.
+    """
+
+    name = "template"
+
+    def __init__(self, data: SequenceInput, settings: TemplateSettings, cache_dir=None):
+        started = time.perf_counter()
+        self.settings = settings
+        self.device = data.device
+        self.seq = data.seq
+        self.cache_dir = cache_dir
+        self.total_steps = settings.steps
+        torch.manual_seed(settings.seed)
+        self.generator = torch.Generator().manual_seed(settings.seed)
+        self.targets = data.targets(settings.resolution)
+        self.use_normals = settings.weights.normal > 0 and self.targets.normals is not None
+        self.body = data.body()
+        self.motion = load_motion(self.seq.path / "motion.npz")
+        params = self.body.params_from_motion(self.motion, str(self.seq.path / "motion.npz"))
+        refine = settings.refine
+        self.refiner = MotionRefiner(self.body, params, refine.bones_for(self.body.name),
+                                     refine.pose, refine.translation, refine.shape)
+        self._check_masks_and_camera()
+        self.grid, skin = self._build_grid(params["shape"])
+        self.field = ClothedField(self.grid, skin, settings.grid.max_offset,
+                                  settings.optim.hmsdf_clamp).to(self.device)
+        self.gradient_op = L.tet_gradient_operator(self.grid)
+        self.optimizer = torch.optim.Adam(self._param_groups())
+        self.lr_factor = 1.0
+        self.history: list[list[float]] = []
+        self.timings = {"setup_s": time.perf_counter() - started, "optimize_s": 0.0}
+
+    # ---- set-up ----------------------------------------------------------------------------
+    def _build_grid(self, shape: torch.Tensor):
+        g = self.settings.grid
+        verts, _ = self.body.canonical(shape)
+        verts = verts.detach().cpu().numpy()
+        faces = self.body.shell_faces().cpu().numpy()
+        self.body_sdf = MeshSDF(verts, faces)
+        band = g.margin + 2 * g.cell
+        pad = band
+        key = hashlib.sha256(np.ascontiguousarray(verts, np.float32).tobytes()
+                             + faces.tobytes()).hexdigest()
+        grid = build_band_grid(lambda p: self.body_sdf(p, band=band), verts.min(0) - pad,
+                               verts.max(0) + pad, g.cell, g.margin,
+                               cache_dir=None if self.cache_dir is None
+                               else Path(self.cache_dir) / "tetgrids",
+                               cache_key=f"{self.body.name}-bodysdf-{key}")
+        # Nearest body point, unsmoothed: the grid is a volume, not a surface to smooth over.
+        skin = transfer_skin_weights(grid.verts, None, verts, faces,
+                                     self.body.skinning_weights().detach().cpu(), smoothing=0)
+        return grid.to(self.device), skin.to(self.device)
+
+    def _param_groups(self) -> list[dict]:
+        o = self.settings.optim
+        groups = [(self.field.sdf, o.lr_sdf), (self.field.offset_raw, o.lr_offset),
+                  (self.field.hmsdf, o.lr_hmsdf), (self.field.albedo_raw, o.lr_albedo),
+                  (self.refiner.rotation, o.lr_pose), (self.refiner.translation,
+                                                       o.lr_translation),
+                  (self.refiner.shape_delta, o.lr_shape)]
+        return [{"params": [p], "lr": lr, "base_lr": lr} for p, lr in groups
+                if p.requires_grad and lr > 0]
+
+    @torch.no_grad()
+    def _check_masks_and_camera(self) -> None:
+        """Refuse to start when the input body does not project onto the person masks."""
+        n = self.targets.frames
+        frames = torch.linspace(0, n - 1, min(n, MASK_CHECK_FRAMES)).round().long().unique()
+        transforms = self.refiner.bone_transforms(frames)
+        canon, _ = self.body.canonical(self.refiner.shape())
+        posed = self.body.skin(canon, self.body.skinning_weights(), transforms)
+        pixels = self.targets.camera.world_to_pixels(posed)            # (N, V, 2)
+        H, W = self.targets.size
+        u = pixels[..., 0].round().long()
+        v = pixels[..., 1].round().long()
+        inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+        hit = torch.zeros_like(inside)
+        person = self.targets.person[frames]
+        n_idx = torch.arange(len(frames))[:, None].expand_as(u)
+        hit[inside] = person[n_idx[inside], v[inside], u[inside]] > 0.5
+        agreement = float(hit.float().mean())
+        if agreement < MIN_MASK_AGREEMENT:
+            raise OptimizationError(
+                f"only {agreement:.0%} of the body model, posed with motion.npz and projected "
+                f"with camera.json, lands on the person masks of {self.seq.path}; the masks and "
+                f"the camera (or motion) do not agree (check the camera convention, a flipped "
+                f"image axis, or the frame order)")
+
+    # ---- one step --------------------------------------------------------------------------
+    def _set_learning_rates(self, index: int) -> None:
+        decay = self.settings.optim.lr_decay ** (index / max(self.total_steps, 1))
+        for group in self.optimizer.param_groups:
+            group["lr"] = group["base_lr"] * decay * self.lr_factor
+
+    def step(self, index: int) -> dict[str, float]:
+        started = time.perf_counter()
+        self._set_learning_rates(index)
+        s, w = self.settings, self.settings.weights
+        n = self.targets.frames
+        frames = torch.randperm(n, generator=self.generator)[:min(s.frames_per_step, n)]
+        surf = self.field.surface()
+        if surf.faces.shape[0] == 0:
+            raise OptimizationError(
+                f"the clothed surface vanished at step {index}: the silhouettes pulled it "
+                f"away everywhere; the person masks and the camera most likely disagree "
+                f"(check camera.json against the masks of {self.seq.path})")
+        posed = linear_blend_skinning(surf.verts, surf.skin_w,
+                                      self.refiner.bone_transforms(frames.to(self.device)),
+                                      surf.skin_idx)
+        images = self._render(surf, posed, frames)
+        terms = self._losses(surf, images, frames, index)
+        total = sum(getattr(w, k) * v for k, v in terms.items())
+        self.optimizer.zero_grad(set_to_none=True)
+        if torch.isfinite(total):
+            total.backward()
+            self.optimizer.step()
+            self.field.project()
+        out = {"total": float(total.detach())}
+        out.update({k: float(v.detach()) for k, v in terms.items()})
+        self.history.append([out.get(k, float("nan")) for k in LOSS_NAMES])
+        self.timings["optimize_s"] += time.perf_counter() - started
+        return out
+
+    def _render(self, surf, posed: torch.Tensor, frames: torch.Tensor) -> dict:
+        camera = self.targets.camera[frames.to(self.device)]
+        frags = rasterize_mesh(camera, posed, surf.faces)
+        b = posed.shape[0]
+        channels = [surf.hm[None, :, None].expand(b, -1, 1), surf.albedo[None].expand(b, -1, 3)]
+        use_normals = self.use_normals
+        if use_normals:
+            rotation = camera.world_to_camera[:, :3, :3].to(posed.dtype)
+            channels.append(vertex_normals(posed, surf.faces) @ rotation.transpose(1, 2))
+        attr = frags.rasterizer.interpolate(torch.cat(channels, -1).contiguous(), frags.rast,
+                                            frags.faces)
+        covered = frags.mask
+        visible_faces = frags.rast[..., 3].detach().long().reshape(-1)
+        return {"covered": covered, "silhouette": silhouette(frags), "hm": attr[..., 0],
+                "albedo": attr[..., 1:4], "normals": attr[..., 4:7] if use_normals else None,
+                "visible_faces": torch.unique(visible_faces[visible_faces > 0]) - 1}
+
+    def _losses(self, surf, images: dict, frames: torch.Tensor, index: int) -> dict:
+        w, o = self.settings.weights, self.settings.optim
+        f = frames.to(self.device)
+        t = self.targets.batch(f)
+        person = t["person"]
+        covered = images["covered"]
+        if not bool(covered.any()):
+            raise OptimizationError(
+                f"the clothed surface projects outside the images of frames {f.tolist()} at "
+                f"step {index}; the camera and the motion do not agree with the masks")
+        terms = {"mask": L.mask_loss(images["silhouette"], person)}
+        if w.rgb > 0:
+            terms["rgb"] = L.rgb_loss(images["albedo"], t["image"], covered & (person > 0.5))
+        if w.normal > 0 and images["normals"] is not None:
+            terms["normal"] = L.normal_loss(images["normals"], t["normals"],
+                                            covered & t["normal_valid"])
+        if w.eikonal > 0:
+            terms["eikonal"] = L.eikonal_loss(self.field.sdf, self.grid, self.gradient_op)
+        if index >= o.hmsdf_start * self.total_steps:
+            if w.hmsdf > 0:
+                terms["hmsdf"] = L.hmsdf_label_loss(images["hm"], t["labels"], covered,
+                                                    o.hmsdf_clamp)
+            if w.hole_opening > 0:
+                terms["hole_opening"] = L.hole_opening_loss(surf.hm, w.hole_opening_margin)
+            if w.hole_regularization > 0:
+                visible = torch.zeros(surf.verts.shape[0], dtype=torch.bool, device=self.device)
+                visible[surf.faces[images["visible_faces"]].reshape(-1)] = True
+                terms["hole_regularization"] = L.hole_regularization_loss(surf.hm, visible,
+                                                                          w.hole_epsilon)
+        if w.pose_prior > 0:
+            terms["pose_prior"] = self.refiner.prior()
+        return terms
+
+    # ---- Stage protocol --------------------------------------------------------------------
+    def reduce_learning_rate(self, factor: float) -> None:
+        self.lr_factor *= factor
+
+    def state_dict(self) -> dict:
+        return {"field": self.field.state(),
+                "refiner": {k: v.detach().clone() for k, v in self.refiner.named_parameters()},
+                "optimizer": self.optimizer.state_dict(),
+                "generator": self.generator.get_state(),
+                "torch_rng": torch.get_rng_state(),
+                "lr_factor": self.lr_factor,
+                "history": torch.tensor(self.history, dtype=torch.float64).reshape(-1, len(
+                    LOSS_NAMES)),
+                "optimize_s": self.timings["optimize_s"]}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.field.load_state(state["field"])
+        with torch.no_grad():
+            for name, param in self.refiner.named_parameters():
+                param.copy_(state["refiner"][name])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.generator.set_state(state["generator"])
+        torch.set_rng_state(state["torch_rng"])
+        self.lr_factor = float(state["lr_factor"])
+        self.history = state["history"].tolist()
+        self.timings["optimize_s"] = float(state["optimize_s"])
+
+    def final_losses(self, last: int = 20) -> dict[str, float]:
+        """Mean of each loss over the last `last` steps (per-step values are noisy)."""
+        return mean_of_last_steps(self.history, LOSS_NAMES, last)
+
+    def finish(self, result_dir: Path, emit) -> None:
+        """Extract the templates and write the result folder (outputs.py)."""
+        result_dir = Path(result_dir)
+        started = time.perf_counter()
+        templates = extract_templates(self.field, self.grid, self._fitted_body(),
+                                      self.settings.extract, band=2 * self.settings.grid.margin)
+        extract_s = time.perf_counter() - started
+        write_start = time.perf_counter()
+        _, rest_joints = self.body.canonical(self.refiner.shape())
+        rig = Rig(tuple(self.body.bone_names), self.body.parents.cpu().numpy(),
+                  rest_joints.detach().cpu().numpy())
+        write_templates(result_dir, templates, rig)
+        transforms = self.refiner.all_bone_transforms().cpu()
+        write_motion(result_dir, self.body.name, self.refiner.motion_arrays(self.motion),
+                     transforms)
+        picks = preview_frames(self.settings.extract.previews, self.targets.frames)
+        posed = write_frames(result_dir, templates, transforms, keep=set(picks))
+        previews = write_overlays(
+            result_dir, templates, posed,
+            images={i: (self.targets.image[i].cpu().numpy() * 255).round().astype(np.uint8)
+                    for i in picks},
+            cameras={i: self.targets.camera[i].to("cpu") for i in picks})
+        previews += write_loss_curves(result_dir, "losses", self.history, LOSS_NAMES,
+                                      "stage 1 losses (log, each to its own range)")
+        for path in previews:
+            emit(Event("preview", stage=self.name, path=str(path)))
+        timings = dict(self.timings, extract_s=extract_s,
+                       write_s=time.perf_counter() - write_start)
+        timings["total_s"] = sum(timings.values())
+        timings["steps"] = self.total_steps
+        timings["s_per_step"] = self.timings["optimize_s"] / max(self.total_steps, 1)
+        write_template_record(result_dir, RunRecord(
+            sequence=self.seq.path, body_model=self.body.name, frames=self.targets.frames,
+            device=str(self.device), config=self.settings.to_dict(), timings=timings,
+            final_losses=self.final_losses()), templates.stats)
+
+    def _fitted_body(self) -> FittedBody:
+        """The body model at the refined shape; its SDF is the grid's unless the shape moved."""
+        with torch.no_grad():
+            canon, _ = self.body.canonical(self.refiner.shape())
+        verts = canon.detach().cpu().numpy()
+        shell = self.body.shell_faces().cpu().numpy()
+        sdf = MeshSDF(verts, shell) if self.settings.refine.shape else self.body_sdf
+        return FittedBody(verts, shell, self.body.skinning_weights().detach().cpu(), sdf)
