@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from ..errors import ConfigError
+from ..config import raise_first_failure
 from ..io.cameras import DEFAULT_FOV_DEG
 
 MAX_AUTO_RESOLUTION = 512   # without --resolution: the video's size, at most this
@@ -39,11 +39,12 @@ class FitSettings:
     w_translation_smooth: float = 50.0
 
     def check(self) -> None:
-        for name in ("global_steps", "pose_steps", "silhouette_steps"):
-            if getattr(self, name) < 0:
-                raise ConfigError(f"fit.{name} must be >= 0, got {getattr(self, name)}")
-        if self.silhouette_batch < 1 or self.silhouette_side < 16:
-            raise ConfigError("fit.silhouette_batch must be >= 1 and silhouette_side >= 16")
+        raise_first_failure([
+            (min(self.global_steps, self.pose_steps, self.silhouette_steps) >= 0,
+             "fit.global_steps, fit.pose_steps and fit.silhouette_steps must be >= 0"),
+            (self.silhouette_batch >= 1 and self.silhouette_side >= 16,
+             "fit.silhouette_batch must be >= 1 and fit.silhouette_side >= 16"),
+        ], "prepare settings")
 
 
 @dataclass(frozen=True)
@@ -85,13 +86,14 @@ class PrepareSettings:
     quality: QualityThresholds = field(default_factory=QualityThresholds)
 
     def check(self) -> None:
-        if not (0.0 < self.fov_deg < 180.0):
-            raise ConfigError(f"fov {self.fov_deg} must be between 0 and 180 degrees")
-        if self.resolution is not None and self.resolution < 32:
-            raise ConfigError(f"resolution {self.resolution} must be at least 32 pixels")
-        if self.min_frames < 1 or self.preview_every < 1 or self.threads < 1:
-            raise ConfigError("min_frames, preview_every and threads must be at least 1")
         start, stop, step = self.frames
-        if start < 0 or step < 1 or (stop is not None and stop <= start):
-            raise ConfigError(f"frames {self.frames}: need 0 <= start < stop and step >= 1")
+        raise_first_failure([
+            (0.0 < self.fov_deg < 180.0, f"fov_deg {self.fov_deg} must be in (0, 180) degrees"),
+            (self.resolution is None or self.resolution >= 32,
+             f"resolution {self.resolution} must be at least 32 pixels"),
+            (min(self.min_frames, self.preview_every, self.threads) >= 1,
+             "min_frames, preview_every and threads must be at least 1"),
+            (start >= 0 and step >= 1 and (stop is None or stop > start),
+             f"frames {self.frames}: need 0 <= start < stop and step >= 1"),
+        ], "prepare settings")
         self.fit.check()

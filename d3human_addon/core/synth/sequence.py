@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config import raise_first_failure
 from ..errors import InputError
 from ..io.atomic import save_npz, write_json
 from ..io.ply import write_ply
@@ -66,23 +67,25 @@ class SynthConfig:
     noise_scale: float = 1.0
 
     def check(self) -> None:
-        if self.garment not in GARMENTS:
-            raise InputError(f"--garment {self.garment!r}: choose one of {', '.join(GARMENTS)}")
-        if self.motion not in MOTIONS:
-            raise InputError(f"--motion {self.motion!r}: choose one of {', '.join(MOTIONS)}")
-        if not 1 <= self.frames <= 10000:
-            raise InputError(f"--frames must be between 1 and 10000, got {self.frames}")
-        if not 16 <= self.resolution <= 4096:
-            raise InputError(f"--resolution must be between 16 and 4096, got {self.resolution}")
-        if self.samples < 1 or self.threads < 1 or self.fps < 1:
-            raise InputError("--samples, --threads and --fps must be positive")
-        if not 10.0 <= self.fov_deg <= 120.0:
-            raise InputError(f"--fov must be between 10 and 120 degrees, got {self.fov_deg}")
-        if self.noise_scale < 0:
-            raise InputError(f"--noise-scale must be >= 0, got {self.noise_scale}")
-        if self.phenotype is not None and (len(self.phenotype) != 6 or
-                                           min(self.phenotype) < 0 or max(self.phenotype) > 1):
-            raise InputError("--phenotype needs 6 values in [0, 1]")
+        """ConfigError naming the first setting out of range (the CLI's flags share the
+        names: --frames is frames, --fov is fov_deg)."""
+        phenotype_ok = self.phenotype is None or (
+            len(self.phenotype) == 6 and 0 <= min(self.phenotype) and max(self.phenotype) <= 1)
+        raise_first_failure([
+            (self.garment in GARMENTS, f"garment {self.garment!r}: choose one of "
+                                       f"{', '.join(GARMENTS)}"),
+            (self.motion in MOTIONS, f"motion {self.motion!r}: choose one of "
+                                     f"{', '.join(MOTIONS)}"),
+            (1 <= self.frames <= 10000, f"frames must be in 1..10000, got {self.frames}"),
+            (16 <= self.resolution <= 4096,
+             f"resolution must be in 16..4096 pixels, got {self.resolution}"),
+            (self.samples >= 1 and self.threads >= 1 and self.fps >= 1,
+             "samples, threads and fps must be positive"),
+            (10.0 <= self.fov_deg <= 120.0,
+             f"fov_deg must be in 10..120 degrees, got {self.fov_deg}"),
+            (self.noise_scale >= 0, f"noise_scale must be >= 0, got {self.noise_scale}"),
+            (phenotype_ok, "phenotype needs 6 values in [0, 1]"),
+        ], "synthetic sequence")
 
 
 @dataclass

@@ -150,5 +150,5 @@ def test_user_errors_exit_with_one(synth_run, tmp_path, capsys):
     assert cli.main(["synth", str(tmp_path / "x"), "--phenotype", "size=3"]) == 1
     assert "unknown key 'size'" in capsys.readouterr().err
     assert cli.main(["synth", str(tmp_path / "x"), "--frames", "0"]) == 1
-    assert "--frames" in capsys.readouterr().err
+    assert "frames must be in 1..10000" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()

@@ -27,8 +27,9 @@ from ...errors import InputError
 from ...io.layout import LABEL_BODY, LABEL_CLOTH
 from ...io.result import load_result
 from ...tasks import Event
+from ..shared.optimized import OptimizedStage
 from ..shared.pose import MotionRefiner, write_motion
-from ..shared.reports import mean_of_last_steps, preview_frames, write_loss_curves
+from ..shared.reports import LossHistory, preview_frames, stage_timings, write_loss_curves
 from ..shared.targets import SequenceInput
 from ..template import losses as L
 from ..template.settings import template_settings_of
@@ -71,7 +72,7 @@ def person_crop(person: torch.Tensor, margin: int) -> tuple[slice, slice]:
             slice(max(int(cols[0]) - margin, 0), min(int(cols[-1]) + margin + 1, W)))
 
 
-class DetailStage:
+class DetailStage(OptimizedStage):
     """The detail stage over a stage-1 result folder (Stage protocol of job.py).
 
     Args:
@@ -127,7 +128,7 @@ class DetailStage:
         self.schedule = frame_schedule(self.targets.frames, s.steps, s.frames_per_step, s.seed)
         self.optimizer = torch.optim.Adam(self._param_groups())
         self.lr_factor = 1.0
-        self.history: list[list[float]] = []
+        self.losses = LossHistory(LOSS_NAMES)
         self.timings = {"setup_s": time.perf_counter() - started, "optimize_s": 0.0}
 
     # ---- set-up ----------------------------------------------------------------------------
@@ -221,8 +222,7 @@ class DetailStage:
             self.optimizer.step()
         out = {"total": float(total.detach())}
         out.update({k: float(v.detach()) for k, v in terms.items()})
-        # A term this run does not use is NaN, so final_losses leaves it out (not a 0).
-        self.history.append([out.get(k, float("nan")) for k in LOSS_NAMES])
+        self.losses.append(out)
         self.timings["optimize_s"] += time.perf_counter() - started
         return out
 
@@ -278,34 +278,15 @@ class DetailStage:
             terms["pose_prior"] = self.refiner.prior()
         return terms
 
-    # ---- Stage protocol ----------------------------------------------------------------------
-    def reduce_learning_rate(self, factor: float) -> None:
-        self.lr_factor *= factor
-
-    def state_dict(self) -> dict:
+    # ---- checkpoints (OptimizedStage) --------------------------------------------------------
+    def _own_state(self) -> dict:
         return {"model": {k: v.detach().clone() for k, v in self.model.state_dict().items()},
-                "albedo": self.albedo_raw.detach().clone(),
-                "refiner": {k: v.detach().clone() for k, v in self.refiner.named_parameters()},
-                "optimizer": self.optimizer.state_dict(),
-                "lr_factor": self.lr_factor,
-                "history": torch.tensor(self.history, dtype=torch.float64).reshape(
-                    -1, len(LOSS_NAMES)),
-                "optimize_s": self.timings["optimize_s"]}
+                "albedo": self.albedo_raw.detach().clone()}
 
-    def load_state_dict(self, state: dict) -> None:
+    def _load_own_state(self, state: dict) -> None:
         self.model.load_state_dict(state["model"])
         with torch.no_grad():
             self.albedo_raw.copy_(state["albedo"])
-            for name, param in self.refiner.named_parameters():
-                param.copy_(state["refiner"][name])
-        self.optimizer.load_state_dict(state["optimizer"])
-        self.lr_factor = float(state["lr_factor"])
-        self.history = state["history"].tolist()
-        self.timings["optimize_s"] = float(state["optimize_s"])
-
-    def final_losses(self, last: int = 20) -> dict[str, float]:
-        """Mean of each loss over the last `last` steps."""
-        return mean_of_last_steps(self.history, LOSS_NAMES, last)
 
     def finish(self, result_dir: Path, emit) -> None:
         """The collision pass, the per-frame errors, then everything stage 2 writes."""
@@ -338,16 +319,14 @@ class DetailStage:
                                         (cloth_off[i], body_off[i], transforms[i]))
                        for i in picks}
         previews = write_detail_previews(result_dir, normal_maps, errors)
-        previews += write_loss_curves(result_dir, "detail_losses", self.history, LOSS_NAMES,
+        previews += write_loss_curves(result_dir, "detail_losses", self.losses,
                                       "stage 2 losses (log, each to its own range)")
         for path in previews:
             emit(Event("preview", stage=self.name, path=str(path)))
-        timings = dict(self.timings, finish_s=time.perf_counter() - started)
-        timings["total_s"] = timings["setup_s"] + timings["optimize_s"] + timings["finish_s"]
-        timings["steps"] = self.total_steps
-        timings["s_per_step"] = self.timings["optimize_s"] / max(self.total_steps, 1)
+        timings = stage_timings(dict(self.timings, finish_s=time.perf_counter() - started),
+                                self.total_steps)
         write_detail_record(result_dir, DetailRecord(
-            config=self.settings.to_dict(), timings=timings, final_losses=self.final_losses(),
+            config=self.settings.to_dict(), timings=timings, final_losses=self.losses.final(),
             frames=self.targets.frames, resolution=self.resolution,
             normal_loss=self.normal_info, errors=errors, collision=collision,
             warnings=self.warnings))

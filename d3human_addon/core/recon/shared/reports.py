@@ -18,14 +18,39 @@ CLOTH_RGB = np.array([150, 90, 220], np.float32)
 BODY_RGB = np.array([240, 170, 90], np.float32)
 
 
-def mean_of_last_steps(history: list[list[float]], names: tuple[str, ...],
-                       last: int = 20) -> dict[str, float]:
-    """Each loss's mean over the last `last` rows of a stage's per-step history (one value
-    per name; per-step values are noisy); non-finite means are left out."""
-    if not history:
-        return {}
-    means = np.asarray(history[-last:], dtype=np.float64).mean(0)
-    return {k: float(v) for k, v in zip(names, means) if math.isfinite(v)}
+class LossHistory:
+    """A stage's losses at every step, one row of `names` per step; a term the step did not
+    compute is NaN, so it is left out of the final losses (not reported as 0)."""
+
+    def __init__(self, names: tuple[str, ...]):
+        self.names = names
+        self.rows: list[list[float]] = []
+
+    def append(self, losses: dict[str, float]) -> None:
+        self.rows.append([losses.get(k, float("nan")) for k in self.names])
+
+    def final(self, last: int = 20) -> dict[str, float]:
+        """Each loss's mean over the last `last` steps (per-step values are noisy)."""
+        if not self.rows:
+            return {}
+        means = np.asarray(self.rows[-last:], dtype=np.float64).mean(0)
+        return {k: float(v) for k, v in zip(self.names, means) if math.isfinite(v)}
+
+    def state(self) -> "torch.Tensor":
+        """(steps, names) float64, for a checkpoint."""
+        import torch
+
+        return torch.tensor(self.rows, dtype=torch.float64).reshape(-1, len(self.names))
+
+    def load(self, state) -> None:
+        self.rows = state.tolist()
+
+
+def stage_timings(phases: dict[str, float], steps: int) -> dict:
+    """result.json's timings of a stage: its phases (seconds, `optimize_s` among them) with
+    total_s, steps and s_per_step added."""
+    return dict(phases, total_s=sum(phases.values()), steps=steps,
+                s_per_step=phases["optimize_s"] / max(steps, 1))
 
 
 def write_png(path: Path, rgb: np.ndarray) -> None:
@@ -42,14 +67,6 @@ def overlay_labels(image: np.ndarray, cloth_mask: np.ndarray, body_mask: np.ndar
     for mask, rgb in ((body_mask, BODY_RGB), (cloth_mask, CLOTH_RGB)):
         out[mask] = 0.45 * out[mask] + 0.55 * rgb
     return np.clip(out, 0, 255).astype(np.uint8)
-
-
-def loss_curves(history: list[list[float]], names: tuple[str, ...], title: str
-                ) -> np.ndarray:
-    """Every loss of a stage's per-step `history` (rows of `names`), log scale, each to its
-    own range (a picture of convergence, not of magnitudes)."""
-    data = np.asarray(history, np.float64).reshape(-1, len(names))
-    return plot_series({k: data[:, j].tolist() for j, k in enumerate(names)}, title, log=True)
 
 
 def plot_series(series: dict[str, list[float]], title: str, log: bool = False,
@@ -97,11 +114,14 @@ def preview_frames(count: int, frames: int) -> list[int]:
     return np.unique(np.linspace(0, frames - 1, min(count, frames)).round().astype(int)).tolist()
 
 
-def write_loss_curves(result_dir: Path, name: str, history: list[list[float]],
-                      loss_names: tuple[str, ...], title: str) -> list[Path]:
-    """previews/<name>.png of a stage's per-step losses (nothing without steps)."""
-    if not history:
+def write_loss_curves(result_dir: Path, name: str, losses: LossHistory,
+                      title: str) -> list[Path]:
+    """previews/<name>.png of a stage's per-step losses, log scale, each to its own range (a
+    picture of convergence, not of magnitudes); nothing without steps."""
+    if not losses.rows:
         return []
+    data = np.asarray(losses.rows, np.float64)
     path = result_dir / "previews" / f"{name}.png"
-    write_png(path, loss_curves(history, loss_names, title))
+    write_png(path, plot_series({k: data[:, j].tolist() for j, k in enumerate(losses.names)},
+                                title, log=True))
     return [path]

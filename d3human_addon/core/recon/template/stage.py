@@ -24,8 +24,9 @@ from ...geometry.sdf import MeshSDF
 from ...geometry.tetgrid import build_band_grid
 from ...render.shading import rasterize_mesh, vertex_normals
 from ...tasks import Event
+from ..shared.optimized import OptimizedStage
 from ..shared.pose import MotionRefiner, write_motion
-from ..shared.reports import mean_of_last_steps, preview_frames, write_loss_curves
+from ..shared.reports import LossHistory, preview_frames, stage_timings, write_loss_curves
 from ..shared.targets import SequenceInput
 from . import losses as L
 from .extract import FittedBody, extract_templates
@@ -41,7 +42,7 @@ MIN_MASK_AGREEMENT = 0.5
 MASK_CHECK_FRAMES = 32  # evenly spaced frames checked
 
 
-class TemplateStage:
+class TemplateStage(OptimizedStage):
     """The template stage over one sequence (Stage protocol of job.py).
 
     Args:
@@ -77,7 +78,7 @@ class TemplateStage:
         self.gradient_op = L.tet_gradient_operator(self.grid)
         self.optimizer = torch.optim.Adam(self._param_groups())
         self.lr_factor = 1.0
-        self.history: list[list[float]] = []
+        self.losses = LossHistory(LOSS_NAMES)
         self.timings = {"setup_s": time.perf_counter() - started, "optimize_s": 0.0}
 
     # ---- set-up ----------------------------------------------------------------------------
@@ -167,7 +168,7 @@ class TemplateStage:
             self.field.project()
         out = {"total": float(total.detach())}
         out.update({k: float(v.detach()) for k, v in terms.items()})
-        self.history.append([out.get(k, float("nan")) for k in LOSS_NAMES])
+        self.losses.append(out)
         self.timings["optimize_s"] += time.perf_counter() - started
         return out
 
@@ -221,36 +222,15 @@ class TemplateStage:
             terms["pose_prior"] = self.refiner.prior()
         return terms
 
-    # ---- Stage protocol --------------------------------------------------------------------
-    def reduce_learning_rate(self, factor: float) -> None:
-        self.lr_factor *= factor
+    # ---- checkpoints (OptimizedStage) --------------------------------------------------------
+    def _own_state(self) -> dict:
+        return {"field": self.field.state(), "generator": self.generator.get_state(),
+                "torch_rng": torch.get_rng_state()}
 
-    def state_dict(self) -> dict:
-        return {"field": self.field.state(),
-                "refiner": {k: v.detach().clone() for k, v in self.refiner.named_parameters()},
-                "optimizer": self.optimizer.state_dict(),
-                "generator": self.generator.get_state(),
-                "torch_rng": torch.get_rng_state(),
-                "lr_factor": self.lr_factor,
-                "history": torch.tensor(self.history, dtype=torch.float64).reshape(-1, len(
-                    LOSS_NAMES)),
-                "optimize_s": self.timings["optimize_s"]}
-
-    def load_state_dict(self, state: dict) -> None:
+    def _load_own_state(self, state: dict) -> None:
         self.field.load_state(state["field"])
-        with torch.no_grad():
-            for name, param in self.refiner.named_parameters():
-                param.copy_(state["refiner"][name])
-        self.optimizer.load_state_dict(state["optimizer"])
         self.generator.set_state(state["generator"])
         torch.set_rng_state(state["torch_rng"])
-        self.lr_factor = float(state["lr_factor"])
-        self.history = state["history"].tolist()
-        self.timings["optimize_s"] = float(state["optimize_s"])
-
-    def final_losses(self, last: int = 20) -> dict[str, float]:
-        """Mean of each loss over the last `last` steps (per-step values are noisy)."""
-        return mean_of_last_steps(self.history, LOSS_NAMES, last)
 
     def finish(self, result_dir: Path, emit) -> None:
         """Extract the templates and write the result folder (outputs.py)."""
@@ -274,19 +254,17 @@ class TemplateStage:
             images={i: (self.targets.image[i].cpu().numpy() * 255).round().astype(np.uint8)
                     for i in picks},
             cameras={i: self.targets.camera[i].to("cpu") for i in picks})
-        previews += write_loss_curves(result_dir, "losses", self.history, LOSS_NAMES,
+        previews += write_loss_curves(result_dir, "losses", self.losses,
                                       "stage 1 losses (log, each to its own range)")
         for path in previews:
             emit(Event("preview", stage=self.name, path=str(path)))
-        timings = dict(self.timings, extract_s=extract_s,
-                       write_s=time.perf_counter() - write_start)
-        timings["total_s"] = sum(timings.values())
-        timings["steps"] = self.total_steps
-        timings["s_per_step"] = self.timings["optimize_s"] / max(self.total_steps, 1)
+        timings = stage_timings(dict(self.timings, extract_s=extract_s,
+                                     write_s=time.perf_counter() - write_start),
+                                self.total_steps)
         write_template_record(result_dir, RunRecord(
             sequence=self.seq.path, body_model=self.body.name, frames=self.targets.frames,
             device=str(self.device), config=self.settings.to_dict(), timings=timings,
-            final_losses=self.final_losses()), templates.stats)
+            final_losses=self.losses.final()), templates.stats)
 
     def _fitted_body(self) -> FittedBody:
         """The body model at the refined shape; its SDF is the grid's unless the shape moved."""
