@@ -30,7 +30,9 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import d3human_addon.core  # noqa: E402,F401
 import torch  # noqa: E402
 
-from d3human_addon.core.eval.evaluate import available_frames, evaluate, read_mesh  # noqa: E402
+from d3human_addon.core.eval.evaluate import evaluate  # noqa: E402
+from d3human_addon.core.io.ply import read_mesh  # noqa: E402
+from d3human_addon.core.io.result import available_frames  # noqa: E402
 from d3human_addon.core.geometry.regions import boundary_loops  # noqa: E402
 from d3human_addon.core.geometry.sdf import MeshSDF  # noqa: E402
 from d3human_addon.core.recon.request import ReconstructRequest, make_job  # noqa: E402

@@ -15,7 +15,8 @@ from tests.smpl_standin import SMPL_PARENTS, make_smpl_sequence, write_standin_m
 FRAMES = 4
 OVERRIDES = ("steps=12 resolution=96 frames_per_step=2 grid.cell=0.03 grid.margin=0.09 "
              "extract.previews=1 detail.steps=2 detail.previews=1")
-PATH_PREFERENCES = ("smpl_model_path", "smplx_model_path", "perceptual_weights", "cache_dir")
+PATH_PREFERENCES = ("smpl_model_path", "smplx_model_path", "perceptual_weights", "cache_dir",
+                    "device")
 
 
 @pytest.fixture(scope="module")
@@ -110,3 +111,38 @@ def test_without_the_preference_the_operator_names_it(preferences, clean_scene, 
     assert label in message or "smpl_model_path" in message, message
     assert not settings.job_running
     assert not (result / "template").exists()
+
+
+def test_the_panel_request_takes_each_setting_from_its_one_source(addon_module, preferences,
+                                                                  clean_scene, smpl_inputs,
+                                                                  tmp_path):
+    """The scene's folders, profile, stages and settings; its device, or the preferences'
+    when it says so; the preferences' model file for the sequence's model (SMPL here, so
+    the SMPL-X one is never used), weights and cache folder."""
+    import importlib
+
+    # The installed extension's module: its preferences are the ones set here.
+    request_from_scene = importlib.import_module(
+        addon_module + ".operators.reconstruct").request_from_scene
+    seq, model = smpl_inputs
+    preferences.smpl_model_path = str(model)
+    preferences.smplx_model_path = str(tmp_path / "not_used.npz")
+    preferences.perceptual_weights = str(tmp_path / "mobilenet.pth")
+    preferences.cache_dir = str(tmp_path / "cache")
+    preferences.device = "cpu"
+    settings = _point_scene_at(seq, tmp_path / "result")
+    settings.profile, settings.stages = "standard", "detail"
+    settings.device = "PREFERENCES"
+    request = request_from_scene(bpy.context.scene)
+    assert (request.sequence, request.out) == (seq, tmp_path / "result")
+    assert (request.profile, request.stages, request.device) == ("standard", ("detail",), "cpu")
+    assert request.overrides["detail"]["steps"] == 2 and request.overrides["steps"] == 12
+    assert request.body_model_path == model
+    assert request.perceptual_weights == tmp_path / "mobilenet.pth"
+    assert request.cache_dir == tmp_path / "cache"
+    settings.device = "auto"
+    assert request_from_scene(bpy.context.scene).device == "auto"
+    preferences.smpl_model_path = preferences.perceptual_weights = preferences.cache_dir = ""
+    empty = request_from_scene(bpy.context.scene)
+    assert empty.body_model_path is None and empty.perceptual_weights is None
+    assert empty.cache_dir is None

@@ -23,31 +23,13 @@ import numpy as np
 
 from ..errors import InputError
 from ..io.ply import read_mesh
+from ..io.result import FRAMES_DIR, available_frames, frame_mesh_path
 from .align import Similarity, icp_similarity
 from .chamfer import DEFAULT_SAMPLES, ChamferResult, Surface, chamfer
 
 PARTS = ("cloth", "body", "all")
-FRAMES_DIR = "frames"
 GT_FRAMES_DIR = os.path.join("ground_truth", "frames")
 COVER_RADIUS_M = 0.05
-
-
-def frame_mesh_path(folder: Path, part: str, index: int) -> Path:
-    """`folder/{part}_NNNNNN.ply` for part 'cloth' or 'body'."""
-    return Path(folder) / f"{part}_{index:06d}.ply"
-
-
-def available_frames(folder: Path) -> list[int]:
-    """Frame indices for which both cloth and body meshes exist in `folder`."""
-    folder = Path(folder)
-    if not folder.is_dir():
-        return []
-    found = []
-    for path in folder.glob("body_*.ply"):
-        stem = path.stem[len("body_"):]
-        if stem.isdigit() and len(stem) == 6 and frame_mesh_path(folder, "cloth", int(stem)).is_file():
-            found.append(int(stem))
-    return sorted(found)
 
 
 def parse_frames(text: str | None, available: list[int]) -> list[int]:

@@ -149,9 +149,24 @@ def write_bones(path: str | os.PathLike, bone_transforms: np.ndarray) -> None:
     save_npz(Path(path) / BONES_NPZ, bone_transforms=np.asarray(bone_transforms, np.float64))
 
 
-def frame_mesh_path(path: str | os.PathLike, part: str, index: int) -> Path:
-    """`path/frames/{part}_NNNNNN.ply` for part 'cloth' or 'body'."""
-    return Path(path) / FRAMES_DIR / f"{part}_{index:06d}.ply"
+def frame_mesh_path(frames_dir: str | os.PathLike, part: str, index: int) -> Path:
+    """`frames_dir/{part}_NNNNNN.ply` for part 'cloth' or 'body': a result's frames/ (and a
+    synthetic sequence's ground_truth/frames/, named the same way)."""
+    return Path(frames_dir) / f"{part}_{index:06d}.ply"
+
+
+def available_frames(frames_dir: str | os.PathLike) -> list[int]:
+    """Frame indices for which both the cloth and the body mesh exist in `frames_dir`."""
+    frames_dir = Path(frames_dir)
+    if not frames_dir.is_dir():
+        return []
+    found = []
+    for path in frames_dir.glob("body_*.ply"):
+        stem = path.stem[len("body_"):]
+        if stem.isdigit() and len(stem) == 6 \
+                and frame_mesh_path(frames_dir, "cloth", int(stem)).is_file():
+            found.append(int(stem))
+    return sorted(found)
 
 
 def _skin(path: Path, cloth_count: int, body_count: int) -> dict:

@@ -128,6 +128,10 @@ def make_job(request: ReconstructRequest) -> Job:
         read_info(request.out)  # stage 2 alone needs stage 1's result folder
     overrides = dict(request.overrides)
     detail_overrides = overrides.pop("detail", None) or {}
+    if "weights_path" in (detail_overrides.get("perceptual") or {}):
+        raise ConfigError("detail.perceptual.weights_path is no longer a setting: give the "
+                          "MobileNetV2 weights with --perceptual-weights (or the add-on's "
+                          "MobileNetV2 Weights preference)")
     settings = load_settings(request.profile, overrides)
     detail_settings = load_detail_settings(request.profile, detail_overrides)
     device = resolve_device(request.device)

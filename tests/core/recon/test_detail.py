@@ -17,7 +17,8 @@ import pytest
 import torch
 import trimesh
 
-from d3human_addon.core.eval.evaluate import evaluate, read_mesh
+from d3human_addon.core.eval.evaluate import evaluate
+from d3human_addon.core.io.ply import read_mesh
 from d3human_addon.core.geometry.regions import boundary_loops
 from d3human_addon.core.geometry.mesh import is_watertight
 from d3human_addon.core.geometry.sdf import MeshSDF

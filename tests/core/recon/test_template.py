@@ -180,6 +180,9 @@ def test_command_line_reports_bad_input_and_unknown_settings(small_sequence, tmp
                  "--set", "detail.stepz=3"]) == 1
     assert "unknown setting(s) detail.stepz" in capsys.readouterr().err
     assert main(["reconstruct", str(small_sequence), "--out", str(tmp_path / "r"),
+                 "--set", "detail.perceptual.weights_path=w.pth"]) == 1
+    assert "--perceptual-weights" in capsys.readouterr().err
+    assert main(["reconstruct", str(small_sequence), "--out", str(tmp_path / "r"),
                  "--stages", "template,wrinkles"]) == 1
     assert "unknown stage 'wrinkles'" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()

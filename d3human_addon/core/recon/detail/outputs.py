@@ -21,7 +21,7 @@ import torch
 
 from ...io.atomic import save_npz
 from ...io.ply import write_ply
-from ...io.result import DETAIL_NPZ, frame_mesh_path, read_info, update_info
+from ...io.result import DETAIL_NPZ, FRAMES_DIR, frame_mesh_path, read_info, update_info
 from ..shared.reports import plot_series, write_png
 from .scene import LayeredTemplates
 
@@ -59,8 +59,8 @@ def write_detail_frames(result_dir: Path, scene: LayeredTemplates, cloth_offsets
     for i in range(transforms.shape[0]):
         cloth, body = scene.posed((cloth_offsets[i:i + 1], body_offsets[i:i + 1]),
                                   transforms[i:i + 1])
-        write_ply(frame_mesh_path(result_dir, "cloth", i), cloth[0].cpu().numpy(), cloth_faces)
-        write_ply(frame_mesh_path(result_dir, "body", i), body[0].cpu().numpy(), body_faces)
+        write_ply(frame_mesh_path(result_dir / FRAMES_DIR, "cloth", i), cloth[0].cpu().numpy(), cloth_faces)
+        write_ply(frame_mesh_path(result_dir / FRAMES_DIR, "body", i), body[0].cpu().numpy(), body_faces)
 
 
 def write_detail_previews(result_dir: Path, normal_maps: dict[int, np.ndarray],

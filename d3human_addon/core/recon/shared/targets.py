@@ -71,15 +71,15 @@ def working_size(width: int, height: int, resolution: int) -> tuple[int, int]:
     return max(1, round(width * scale)), max(1, round(height * scale))
 
 
-def load_targets(seq: Sequence, resolution: int, device: str | torch.device = "cpu",
-                 with_normals: bool = True) -> FrameTargets:
-    """Read every frame of `seq` and resize it for rendering at `resolution`.
+def load_targets(seq: Sequence, resolution: int,
+                 device: str | torch.device = "cpu") -> FrameTargets:
+    """Read every frame of `seq` (normals too, when it has them) and resize it for
+    rendering at `resolution`.
 
     Args:
         seq: a loaded (validated) Sequence.
         resolution: longest image side in pixels after resizing (never enlarged).
         device: where the tensors live.
-        with_normals: read normals/ when the sequence has them.
     """
     size = working_size(seq.width, seq.height, resolution)
     images, person, labels, normals, valid = [], [], [], [], []
@@ -91,7 +91,7 @@ def load_targets(seq: Sequence, resolution: int, device: str | torch.device = "c
             cover = cv2.resize(cover, size, interpolation=cv2.INTER_AREA)
         person.append(cover)
         labels.append(resize_labels(mask, size))
-        if with_normals and seq.has_normals:
+        if seq.has_normals:
             unit = seq.normals(index)
             ok = np.linalg.norm(unit, axis=2) > 0.5
             unit, ok = resize_normals(unit, ok, size)

@@ -11,13 +11,13 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from ...body.skin_transfer import transfer_skin_weights
 from ...errors import OptimizationError
 from ...geometry.completion import complete_body, push_outside
 from ...geometry.hmsdf import BODY, CLOTH, split_by_hmsdf
 from ...geometry.mesh import face_adjacency, face_areas, is_manifold, is_watertight
 from ...geometry.regions import aggregate_regions, boundary_loops, connected_components
 from ...geometry.sdf import MeshSDF
-from ...body.skin_transfer import transfer_skin_weights
 from ...geometry.tetgrid import TetGrid
 from .field import ClothedField
 from .settings import ExtractSettings

@@ -20,7 +20,7 @@ import torch
 from ...body.lbs import linear_blend_skinning
 from ...io.atomic import save_npz
 from ...io.ply import write_ply
-from ...io.result import frame_mesh_path, sequence_reference, update_info
+from ...io.result import FRAMES_DIR, frame_mesh_path, sequence_reference, update_info
 from ...render.camera import Camera
 from ...render.shading import rasterize_mesh, render_face_labels
 from ...version import __version__
@@ -81,8 +81,8 @@ def write_frames(result_dir: Path, templates: Templates, transforms: torch.Tenso
     for i in range(transforms.shape[0]):
         cloth = posed_frame(templates.cloth_verts, templates.cloth_weights, transforms[i])
         body = posed_frame(templates.body_verts, templates.body_weights, transforms[i])
-        write_ply(frame_mesh_path(result_dir, "cloth", i), cloth, templates.cloth_faces)
-        write_ply(frame_mesh_path(result_dir, "body", i), body, templates.body_faces)
+        write_ply(frame_mesh_path(result_dir / FRAMES_DIR, "cloth", i), cloth, templates.cloth_faces)
+        write_ply(frame_mesh_path(result_dir / FRAMES_DIR, "body", i), body, templates.body_faces)
         if i in keep:
             kept[i] = (cloth, body)
     return kept

@@ -177,8 +177,7 @@ class TemplateStage(OptimizedStage):
         frags = rasterize_mesh(camera, posed, surf.faces)
         b = posed.shape[0]
         channels = [surf.hm[None, :, None].expand(b, -1, 1), surf.albedo[None].expand(b, -1, 3)]
-        use_normals = self.use_normals
-        if use_normals:
+        if self.use_normals:
             rotation = camera.world_to_camera[:, :3, :3].to(posed.dtype)
             channels.append(vertex_normals(posed, surf.faces) @ rotation.transpose(1, 2))
         attr = frags.rasterizer.interpolate(torch.cat(channels, -1).contiguous(), frags.rast,
@@ -186,7 +185,7 @@ class TemplateStage(OptimizedStage):
         covered = frags.mask
         visible_faces = frags.rast[..., 3].detach().long().reshape(-1)
         return {"covered": covered, "silhouette": silhouette(frags), "hm": attr[..., 0],
-                "albedo": attr[..., 1:4], "normals": attr[..., 4:7] if use_normals else None,
+                "albedo": attr[..., 1:4], "normals": attr[..., 4:7] if self.use_normals else None,
                 "visible_faces": torch.unique(visible_faces[visible_faces > 0]) - 1}
 
     def _losses(self, surf, images: dict, frames: torch.Tensor, index: int) -> dict:
