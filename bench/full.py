@@ -32,7 +32,8 @@ import torch  # noqa: E402
 
 from d3human_addon.core.eval.evaluate import evaluate  # noqa: E402
 from d3human_addon.core.io.ply import read_mesh  # noqa: E402
-from d3human_addon.core.io.result import available_frames  # noqa: E402
+from d3human_addon.core.io.result import (FRAMES_DIR, available_frames,  # noqa: E402
+                                          frame_mesh_path)
 from d3human_addon.core.geometry.regions import boundary_loops  # noqa: E402
 from d3human_addon.core.geometry.sdf import MeshSDF  # noqa: E402
 from d3human_addon.core.recon.request import ReconstructRequest, make_job  # noqa: E402
@@ -45,9 +46,10 @@ MIN_GAIN = 0.10
 def penetration(result: Path) -> tuple[int, int, float]:
     """(clothing vertices inside the body summed over frames, frames with any, min distance mm)."""
     inside, frames_hit, low = 0, 0, float("inf")
-    for i in available_frames(result / "frames"):
-        bv, bf = read_mesh(result / "frames" / f"body_{i:06d}.ply")
-        cv, _ = read_mesh(result / "frames" / f"cloth_{i:06d}.ply")
+    frames = result / FRAMES_DIR
+    for i in available_frames(frames):
+        bv, bf = read_mesh(frame_mesh_path(frames, "body", i))
+        cv, _ = read_mesh(frame_mesh_path(frames, "cloth", i))
         d = MeshSDF(bv, bf)(cv)
         inside += int((d < 0).sum())
         frames_hit += int((d < 0).any())
@@ -69,11 +71,10 @@ def run_detail(seq: Path, template: Path, out: Path, profile: str, device: str,
     if out.exists():
         shutil.rmtree(out)
     shutil.copytree(template, out)
-    job = make_job(ReconstructRequest(seq, out, profile, stages="detail",
-                                      overrides={"detail": {"steps": steps}} if steps else {},
-                                      device=device, checkpoint_every=0))
-    started = time.perf_counter()
-    job.run()
+    started = time.perf_counter()  # validation included, as stage 2 alone once did
+    make_job(ReconstructRequest(seq, out, profile, stages="detail",
+                                overrides={"detail": {"steps": steps}} if steps else {},
+                                device=device, checkpoint_every=0)).run()
     return time.perf_counter() - started
 
 
@@ -113,7 +114,7 @@ def main() -> None:
         result = json.loads((full / "result.json").read_text())
         err = result["detail"]["normal_error_deg"]
         inside, hit, low = penetration(full)
-        loops = len(boundary_loops(read_mesh(full / "frames" / "cloth_000000.ply")[1]))
+        loops = len(boundary_loops(read_mesh(frame_mesh_path(full / FRAMES_DIR, "cloth", 0))[1]))
         ca, cb = a["cd_mm"], b["cd_mm"]
         gain = 1.0 - cb["all"] / ca["all"]
         ok = cb["all"] <= CD_LIMIT_MM and gain >= MIN_GAIN and inside == 0 and loops > 0

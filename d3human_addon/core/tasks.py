@@ -1,7 +1,7 @@
 """Long work in a background thread that reports through Events and stops when cancelled.
 
-The reconstruction Job (core.recon.job), PrepareJob (core.prepare.job) and the batch driver
-share it, so the add-on drives all of them with one poller (progress bar, cancel, errors).
+The reconstruction Job (core.recon.job) and PrepareJob (core.prepare.job) share it, so the
+add-on drives both with one poller (progress bar, cancel, errors).
 
     task.start()          # or task.run() in the calling thread
     task.drain()          # [Event("progress", stage=..., step=3, total=10, ...), ...]

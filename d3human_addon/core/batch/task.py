@@ -90,21 +90,20 @@ def run_sequence(entry: Entry, result_dir: str | os.PathLike, options: TaskOptio
     started = time.perf_counter()
     import torch
 
-    from ..recon.request import ReconstructRequest, make_job, resolve_device
+    from ..recon.request import ReconstructRequest, make_job
 
     torch.set_num_threads(max(1, options.threads))
     result_dir = Path(result_dir)
     outcome = {"status": "failed", "device": "", "error": "", "retryable": False,
                "cd_all_mm": None, "host": socket.gethostname()}
     try:
-        device = resolve_device(options.device)
-        outcome["device"] = describe_device(device)
         job = make_job(ReconstructRequest(
             sequence=entry.path, out=result_dir, profile=entry.profile, stages=entry.stages,
-            overrides=entry.overrides, device=str(device),
+            overrides=entry.overrides, device=options.device,
             body_model_path=options.body_model_path,
             perceptual_weights=options.perceptual_weights,
             checkpoint_every=options.checkpoint_every))
+        outcome["device"] = describe_device(job.device)
         _run_job(job)
         outcome["cd_all_mm"] = _score(entry, result_dir, options.eval_samples)
         outcome["status"] = "done"

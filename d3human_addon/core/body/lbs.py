@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import torch
 
-from ..errors import InputError
 
 
 def linear_blend_skinning(points: torch.Tensor, weights: torch.Tensor,
@@ -33,15 +32,15 @@ def linear_blend_skinning(points: torch.Tensor, weights: torch.Tensor,
     """
     count = points.shape[-2]
     if weights.dim() != 2 or weights.shape[0] != count:
-        raise InputError(f"skinning weights must be (P, J) with P = {count} points, got "
+        raise ValueError(f"skinning weights must be (P, J) with P = {count} points, got "
                          f"{tuple(weights.shape)}")
     if bone_idx is not None:
         if bone_idx.shape != weights.shape:
-            raise InputError(f"sparse skinning: bone indices {tuple(bone_idx.shape)} and "
+            raise ValueError(f"sparse skinning: bone indices {tuple(bone_idx.shape)} and "
                              f"weights {tuple(weights.shape)} must have the same shape")
         return _skin_sparse(points, weights, bone_idx, bone_transforms)
     if weights.shape[1] != bone_transforms.shape[1]:
-        raise InputError(f"skinning weights have {weights.shape[1]} bones, the transforms "
+        raise ValueError(f"skinning weights have {weights.shape[1]} bones, the transforms "
                          f"{bone_transforms.shape[1]}")
     return _skin_dense(points, weights, bone_transforms)
 

@@ -65,6 +65,22 @@ def load_body_model(name: str = "anny", model_path: str | os.PathLike | None = N
         return model
 
 
+def body_options(motion: dict) -> dict:
+    """Options of the body model a motion (as `load_motion` returns it) is for: an
+    SMPL-family motion's `gender` picks the model file inside a folder of them
+    (SMPL_FEMALE.npz, ...); anny takes none."""
+    if str(motion["body_model"]) == "anny" or "gender" not in motion:
+        return {}
+    return {"gender": str(motion["gender"])}
+
+
+def load_motion_body(motion: dict, model_path: str | os.PathLike | None = None,
+                     device: str | torch.device = "cpu") -> BodyModel:
+    """The body model of a loaded motion (its name and `body_options`)."""
+    return load_body_model(str(motion["body_model"]), model_path, device=device,
+                           **body_options(motion))
+
+
 def posed_motion(motion_path: str | os.PathLike, shape: np.ndarray | None = None,
                  body_model_path: str | os.PathLike | None = None
                  ) -> tuple[np.ndarray, str, np.ndarray]:
@@ -72,9 +88,7 @@ def posed_motion(motion_path: str | os.PathLike, shape: np.ndarray | None = None
     `shape`, the same poses applied to another person of that body model. An SMPL-family
     motion needs its model file (`body_model_path`)."""
     motion = load_motion(motion_path)
-    name = str(motion["body_model"])
-    gender = {"gender": str(motion["gender"])} if "gender" in motion and name != "anny" else {}
-    body = load_body_model(name, body_model_path, **gender)
+    body = load_motion_body(motion, body_model_path)
     params = body.params_from_motion(motion, str(motion_path))
     if shape is not None:
         params["shape"] = torch.as_tensor(shape, dtype=params["shape"].dtype)

@@ -114,7 +114,9 @@ def update_info(path: str | os.PathLike, changes: dict, stage: str | None = None
         info = {}
     info.update({"format": RESULT_FORMAT, "version": RESULT_VERSION}, **changes)
     for key, value in stage_entries.items():
-        info.setdefault(key, {})[stage] = value
+        if not isinstance(info.get(key), dict):
+            info[key] = {}   # a damaged entry is replaced, not written into
+        info[key][stage] = value
     write_json(info_path, info)
     return info
 
@@ -140,7 +142,11 @@ def sequence_of(path: str | os.PathLike, info: dict) -> Path | None:
         seq = Path(ref)
     else:
         inside_parent = posixpath.normpath(posixpath.join(path.resolve().name, ref))
-        seq = resolve_inside(path.resolve().parent, inside_parent)
+        try:
+            seq = resolve_inside(path.resolve().parent, inside_parent)
+        except InputError:
+            raise InputError(f"{path / RESULT_JSON}: 'sequence' {ref!r} points outside "
+                             f"{path.resolve().parent}, the folder the result lives in") from None
     return seq if (seq / SEQUENCE_JSON).is_file() else None
 
 
@@ -174,6 +180,8 @@ def _skin(path: Path, cloth_count: int, body_count: int) -> dict:
     for key in SKIN_KEYS:
         if key not in skin:
             raise InputError(f"{path / SKIN_NPZ}: missing '{key}'")
+    if skin["bone_names"].ndim != 1 or skin["parents"].shape != skin["bone_names"].shape:
+        raise InputError(f"{path / SKIN_NPZ}: 'bone_names' and 'parents' must be (J,) arrays")
     joints = len(skin["bone_names"])
     if skin["cloth_weights"].shape != (cloth_count, joints) \
             or skin["body_weights"].shape != (body_count, joints):
@@ -185,7 +193,8 @@ def _skin(path: Path, cloth_count: int, body_count: int) -> dict:
 def _bones(path: Path, joints: int) -> np.ndarray:
     if not (path / BONES_NPZ).is_file():
         raise InputError(f"{path / BONES_NPZ}: not found; this result folder was written "
-                         f"before bone transforms were stored: run its template stage again")
+                         f"before bone transforms were stored: run `d3human reconstruct` on it "
+                         f"once more (it adds the file without redoing finished stages)")
     transforms = load_npz(path / BONES_NPZ).get("bone_transforms")
     if transforms is None or transforms.ndim != 4 or transforms.shape[1:] != (joints, 4, 4):
         raise InputError(f"{path / BONES_NPZ}: 'bone_transforms' must be (N, {joints}, 4, 4)")
@@ -205,7 +214,8 @@ def load_result(path: str | os.PathLike) -> ResultFolder:
     file."""
     path = Path(path)
     info = read_info(path)
-    template = info.get("config", {}).get("template")
+    config = info.get("config")
+    template = config.get("template") if isinstance(config, dict) else None
     if not isinstance(template, dict):
         raise InputError(f"{path / RESULT_JSON}: no stage-1 settings (config.template); run "
                          f"the template stage first")

@@ -50,9 +50,10 @@ class Job(BackgroundTask):
 
     def __init__(self, result_dir: str | Path, stages: list[tuple[str, callable]],
                  checkpoint_every: int = 100, max_bad_steps: int = 5,
-                 lr_factor_on_nan: float = 0.5):
+                 lr_factor_on_nan: float = 0.5, device=None):
         super().__init__()
         self.result_dir = Path(result_dir)
+        self.device = device  # where the stages run (torch.device; reported, not used here)
         self.stages = stages
         self.checkpoint_every = checkpoint_every
         self.max_bad_steps = max_bad_steps

@@ -21,10 +21,11 @@ from pathlib import Path
 import torch
 
 from ..errors import ConfigError
-from ..io.result import read_info
-from ..io.sequence import Sequence, load_sequence
+from ..io.result import BONES_NPZ, read_info
+from ..io.sequence import load_sequence
 from .detail.settings import load_detail_settings
 from .job import Job
+from .shared.pose import add_missing_bones
 from .shared.targets import SequenceInput
 from .template.settings import load_settings
 
@@ -66,8 +67,10 @@ class ReconstructRequest:
         def path_or_none(value):
             return None if value in (None, "") else Path(os.path.expanduser(str(value)))
 
-        object.__setattr__(self, "sequence", Path(self.sequence))
-        object.__setattr__(self, "out", Path(self.out))
+        object.__setattr__(self, "sequence", path_or_none(self.sequence))
+        object.__setattr__(self, "out", path_or_none(self.out))
+        if self.sequence is None or self.out is None:
+            raise ConfigError("a reconstruction needs a sequence folder and a result folder")
         object.__setattr__(self, "stages", parse_stages(self.stages))
         # A private copy: the caller's dict changing later cannot change a made request.
         object.__setattr__(self, "overrides", copy.deepcopy(dict(self.overrides or {})))
@@ -101,15 +104,6 @@ def parse_stages(text: str | list[str] | tuple[str, ...]) -> tuple[str, ...]:
     return tuple(s for s in STAGES if s in names)
 
 
-def body_model_options(seq: Sequence) -> dict:
-    """Options of the sequence's body model: an SMPL-family motion's `gender` picks the
-    model file inside a folder of them (SMPL_FEMALE.npz, ...)."""
-    if seq.body_model == "anny":
-        return {}
-    gender = seq.motion.get("gender")
-    return {"gender": gender} if isinstance(gender, str) else {}
-
-
 def make_job(request: ReconstructRequest) -> Job:
     """Validate everything `request` names and return the Job that writes `request.out`.
 
@@ -135,9 +129,12 @@ def make_job(request: ReconstructRequest) -> Job:
     settings = load_settings(request.profile, overrides)
     detail_settings = load_detail_settings(request.profile, detail_overrides)
     device = resolve_device(request.device)
-    data = SequenceInput(seq, device, request.body_model_path, body_model_options(seq))
+    data = SequenceInput(seq, device, request.body_model_path)
     if seq.body_model != "anny":
         data.body()  # a missing or malformed SMPL file fails now, not in the worker
+    if (request.out / "stage_template.done").is_file() \
+            and not (request.out / BONES_NPZ).is_file():
+        add_missing_bones(request.out, data.body())  # a stage 1 from before bones.npz
     factories = []
     for name in request.stages:
         if name == "template":
@@ -149,4 +146,5 @@ def make_job(request: ReconstructRequest) -> Job:
 
             factories.append((name, lambda: DetailStage(request.out, data, detail_settings,
                                                         request.perceptual_weights)))
-    return Job(request.out, factories, checkpoint_every=request.checkpoint_every)
+    return Job(request.out, factories, checkpoint_every=request.checkpoint_every,
+               device=device)

@@ -5,7 +5,6 @@ import pytest
 import torch
 
 from d3human_addon.core.body.lbs import linear_blend_skinning, sparse_skin_weights
-from d3human_addon.core.errors import InputError
 from tests.core.body.lbs_reference import lbs_reference
 
 
@@ -79,12 +78,12 @@ def test_sparse_skin_weights_keeps_the_largest_and_renormalizes():
 
 def test_shape_mismatches_are_input_errors():
     x, w, t = random_case()
-    with pytest.raises(InputError, match="P = 7"):
+    with pytest.raises(ValueError, match="P = 7"):
         linear_blend_skinning(x, w[:5], t)
-    with pytest.raises(InputError, match="4 bones"):
+    with pytest.raises(ValueError, match="4 bones"):
         linear_blend_skinning(x, w[:, :4], t)
     idx, ws = sparse_case()
-    with pytest.raises(InputError, match="same shape"):
+    with pytest.raises(ValueError, match="same shape"):
         linear_blend_skinning(x, ws, t, idx[:, :2])
 
 

@@ -78,7 +78,7 @@ def test_a_relative_path_cannot_leave_the_result_folders_parent(tmp_path):
     info = read_info(folder)
     info["sequence"] = "../../../secret/seq"
     (folder / "result.json").write_text(json.dumps(info))
-    with pytest.raises(InputError, match="outside the folder"):
+    with pytest.raises(InputError, match="result.json: 'sequence' .* points outside"):
         sequence_of(folder, info)
 
 
@@ -90,12 +90,22 @@ def test_a_relative_path_cannot_leave_the_result_folders_parent(tmp_path):
     (lambda f: save_npz(f / "bones.npz", bone_transforms=np.zeros((3, 2, 4, 4))), "bones.npz"),
     (lambda f: (f / "skin.npz").unlink(), "skin.npz"),
     (lambda f: (f / "template" / "body.ply").unlink(), "body.ply"),
+    (lambda f: update_info(f, {"config": None}), "no stage-1 settings"),
+    (lambda f: save_npz(f / "skin.npz", **dict(np.load(f / "skin.npz"),
+                                                  bone_names=np.array("root"))), "skin.npz"),
 ])
 def test_every_damaged_file_is_named(tmp_path, damage, match):
     folder = make_result(tmp_path)
     damage(folder)
     with pytest.raises(InputError, match=match):
         load_result(folder)
+
+
+def test_a_damaged_stage_entry_is_replaced_when_written(tmp_path):
+    folder = make_result(tmp_path)
+    update_info(folder, {"timings": [1, 2]})
+    info = update_info(folder, {}, stage="template", timings={"total_s": 1.0})
+    assert info["timings"] == {"template": {"total_s": 1.0}}
 
 
 def test_one_version_source():

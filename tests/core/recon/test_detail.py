@@ -62,8 +62,10 @@ def _write_frames(stage, folder, offsets=None):
                           torch.zeros(1, len(stage.scene.body_verts), 3))
         with torch.no_grad():
             cloth, body, _ = stage.posed(f, off, stage.base_transforms[f])
-        write_ply(folder / "frames" / f"cloth_{i:06d}.ply", cloth[0].numpy(), stage.cloth_faces_np)
-        write_ply(folder / "frames" / f"body_{i:06d}.ply", body[0].numpy(), stage.body_faces_np)
+        write_ply(folder / "frames" / f"cloth_{i:06d}.ply", cloth[0].numpy(),
+                  stage.scene.cloth_faces.numpy())
+        write_ply(folder / "frames" / f"body_{i:06d}.ply", body[0].numpy(),
+                  stage.scene.body_faces.numpy())
 
 
 def _run(stage, folder):
@@ -196,3 +198,25 @@ def test_command_line_runs_both_stages_by_default_and_detail_alone(stage1, small
     result = json.loads((folder / "result.json").read_text())
     assert result["timings"]["detail"]["steps"] == 2
     assert (folder / "detail.npz").is_file() and (folder / "stage_detail.done").is_file()
+
+
+def test_a_stage_1_from_before_bones_npz_goes_on_to_stage_2(stage1, small_sequence, tmp_path):
+    """A result folder without bones.npz (written by an older version): reconstructing it
+    again writes the file from its motion.npz, equal to what stage 1 stores now, and stage
+    2 runs without redoing stage 1."""
+    from d3human_addon.core.errors import InputError
+    from d3human_addon.core.io.result import load_result
+
+    folder = tmp_path / "old"
+    shutil.copytree(stage1, folder)
+    stored = np.load(folder / "bones.npz")["bone_transforms"]
+    (folder / "bones.npz").unlink()
+    with pytest.raises(InputError, match="bones.npz: not found.*reconstruct"):
+        load_result(folder)
+    job = make_job(request(small_sequence, folder, overrides={"detail": {"steps": 2}}))
+    np.testing.assert_allclose(np.load(folder / "bones.npz")["bone_transforms"], stored,
+                               atol=1e-6)
+    job.run()
+    assert any(e.kind == "stage_done" and e.stage == "template" and e.message == "already done"
+               for e in job.drain())
+    assert (folder / "stage_detail.done").is_file()

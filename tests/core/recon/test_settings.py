@@ -6,11 +6,11 @@ import pytest
 
 from d3human_addon.core.errors import ConfigError
 from d3human_addon.core.config import merge_overrides, parse_override
-from d3human_addon.core.recon.template.settings import available_profiles, load_settings
+from d3human_addon.core.recon.template.settings import load_settings, profile_descriptions
 
 
 def test_every_profile_loads_and_is_frozen():
-    assert {"quick", "standard", "high"} <= set(available_profiles())
+    assert list(profile_descriptions()) == ["quick", "standard", "high"]
     quick, standard = load_settings("quick"), load_settings("standard")
     assert quick.profile == "quick" and quick.grid.cell == 0.02 and quick.frames_per_step == 3
     # A profile overrides only some keys; the rest come from [defaults].
@@ -56,8 +56,5 @@ def test_the_profile_file_is_the_one_source_of_every_value(tmp_path):
     broken.write_text(text.replace("\nmax_offset = 0.2", "\n"))
     with pytest.raises(ConfigError, match="grid.max_offset is missing"):
         load_settings("quick", path=broken)
-    # The panel's profile list and its descriptions come from the same file.
-    from d3human_addon.core.recon.template.settings import profile_descriptions
-
-    assert list(profile_descriptions()) == available_profiles()[:len(profile_descriptions())]
+    # The panel's profile menu and its descriptions come from the same file.
     assert all(profile_descriptions().values())

@@ -56,11 +56,12 @@ def write_detail_frames(result_dir: Path, scene: LayeredTemplates, cloth_offsets
     """frames/{cloth,body}_NNNNNN.ply of every frame, posed with its offsets, one at a time."""
     cloth_faces = scene.cloth_faces.cpu().numpy().astype(np.int32)
     body_faces = scene.body_faces.cpu().numpy().astype(np.int32)
+    frames_dir = result_dir / FRAMES_DIR
     for i in range(transforms.shape[0]):
         cloth, body = scene.posed((cloth_offsets[i:i + 1], body_offsets[i:i + 1]),
                                   transforms[i:i + 1])
-        write_ply(frame_mesh_path(result_dir / FRAMES_DIR, "cloth", i), cloth[0].cpu().numpy(), cloth_faces)
-        write_ply(frame_mesh_path(result_dir / FRAMES_DIR, "body", i), body[0].cpu().numpy(), body_faces)
+        write_ply(frame_mesh_path(frames_dir, "cloth", i), cloth[0].cpu().numpy(), cloth_faces)
+        write_ply(frame_mesh_path(frames_dir, "body", i), body[0].cpu().numpy(), body_faces)
 
 
 def write_detail_previews(result_dir: Path, normal_maps: dict[int, np.ndarray],

@@ -19,7 +19,6 @@ import math
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from ...body.motion import load_motion
@@ -107,8 +106,6 @@ class DetailStage(OptimizedStage):
             raise InputError(f"{self.result_dir / 'bones.npz'}: {result.frames} frames, the "
                              f"sequence {self.seq.path} has {self.targets.frames}")
         self.scene = LayeredTemplates.of(result, self.device)
-        self.cloth_faces_np = result.cloth_faces.astype(np.int32)
-        self.body_faces_np = result.body_faces.astype(np.int32)
         self.cloth_topo = D.MeshTopology.of(self.scene.cloth_verts, self.scene.cloth_faces)
         self.body_topo = D.MeshTopology.of(self.scene.body_verts, self.scene.body_faces)
         self.motion = load_motion(result.motion_path)
@@ -216,15 +213,7 @@ class DetailStage(OptimizedStage):
             terms["pose_smoothness"] = smooth
         w = self.settings.weights
         total = sum(getattr(w, k) * v for k, v in terms.items())
-        self.optimizer.zero_grad(set_to_none=True)
-        if torch.isfinite(total):
-            total.backward()
-            self.optimizer.step()
-        out = {"total": float(total.detach())}
-        out.update({k: float(v.detach()) for k, v in terms.items()})
-        self.losses.append(out)
-        self.timings["optimize_s"] += time.perf_counter() - started
-        return out
+        return self._take_step(total, terms, started)
 
     def normal_feature_loss(self, frames: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
         """The perceptual (or fallback) loss of rendered (B, H, W, 3) normals on the person

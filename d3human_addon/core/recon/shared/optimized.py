@@ -1,8 +1,10 @@
 """What both stages share as `job.Stage`s: an Adam optimizer over the stage's own parameters
 and a MotionRefiner, the learning-rate factor the Job lowers after a non-finite step, the
-loss history and the optimizer time, all kept in checkpoints."""
+loss history and the optimizer time, all kept in checkpoints, and the end of every step."""
 
 from __future__ import annotations
+
+import time
 
 import torch
 
@@ -14,6 +16,25 @@ class OptimizedStage:
 
     def reduce_learning_rate(self, factor: float) -> None:
         self.lr_factor *= factor
+
+    def _take_step(self, total: torch.Tensor, terms: dict[str, torch.Tensor],
+                   started: float) -> dict[str, float]:
+        """One Adam step on `total` (none when it is not finite: the Job then lowers the
+        learning rates), the step's losses recorded and returned as floats, and the time
+        since `started` (perf_counter) added to the optimizer time."""
+        self.optimizer.zero_grad(set_to_none=True)
+        if torch.isfinite(total):
+            total.backward()
+            self.optimizer.step()
+            self._after_step()
+        out = {"total": float(total.detach())}
+        out.update({k: float(v.detach()) for k, v in terms.items()})
+        self.losses.append(out)
+        self.timings["optimize_s"] += time.perf_counter() - started
+        return out
+
+    def _after_step(self) -> None:
+        """What follows an optimizer step (a projection of the parameters); nothing here."""
 
     def state_dict(self) -> dict:
         return {**self._own_state(),

@@ -17,10 +17,11 @@ from pathlib import Path
 import torch
 
 from ...body.model import BodyModel
-from ...body.motion import save_motion
+from ...body.motion import load_motion, save_motion
 from ...body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from ...errors import ConfigError
-from ...io.result import write_bones
+from ...io.layout import MOTION_NPZ
+from ...io.result import BONES_NPZ, write_bones
 
 # Typical estimator errors, the units of `MotionRefiner.prior`.
 ROTATION_SIGMA = 0.05      # radians (about 3 degrees)
@@ -152,7 +153,6 @@ class MotionRefiner(torch.nn.Module):
         return angular.mean() / rotation_sigma ** 2 + linear.mean() / translation_sigma ** 2
 
     @torch.no_grad()
-    @torch.no_grad()
     def motion_arrays(self, original: dict) -> dict:
         """Every frame's refined motion as the keys of the body model's motion.npz
         (DESIGN.md section 3); keys the refinement does not touch are kept from `original`
@@ -183,3 +183,18 @@ def write_motion(result_dir: Path, body_model: str, arrays: dict,
     """motion.npz (`arrays`, the body model's keys) and bones.npz ((N, J, 4, 4))."""
     save_motion(result_dir / "motion.npz", body_model, **arrays)
     write_bones(result_dir, transforms.detach().double().cpu().numpy())
+
+
+@torch.no_grad()
+def add_missing_bones(result_dir: Path, body: BodyModel) -> bool:
+    """Write bones.npz into a stage-1 result folder made before it was stored, from its own
+    motion.npz posed by `body` (InputError naming motion.npz when that is missing or bad);
+    True when it wrote one. Lets an older result go on to stage
+    2 and build a scene without running stage 1 again."""
+    result_dir = Path(result_dir)
+    if (result_dir / BONES_NPZ).is_file():
+        return False
+    params = body.params_from_motion(load_motion(result_dir / MOTION_NPZ),
+                                     str(result_dir / MOTION_NPZ))
+    write_bones(result_dir, body.forward(**params).bone_transforms.double().cpu().numpy())
+    return True

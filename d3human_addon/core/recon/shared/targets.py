@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from ...io.cameras import scale_intrinsics
-from ...io.layout import LABEL_BACKGROUND
+from ...io.layout import LABEL_BACKGROUND, MOTION_NPZ
 from ...io.pixels import resize_labels, resize_normals, resize_rgb
 from ...io.sequence import Sequence
 from ...render.camera import Camera
@@ -114,22 +114,24 @@ def load_targets(seq: Sequence, resolution: int,
 
 
 class SequenceInput:
-    """A validated sequence as both stages use it.
+    """A validated sequence as both stages use it: its frames (decoded once per resolution),
+    its motion.npz (read once) and its body model.
 
     Args:
         seq: the Sequence, validated by the caller.
         device: torch device of the targets and the body model.
         body_model_path: SMPL/SMPL-X model file or folder (None for anny).
-        body_options: options of the body model (`request.body_model_options`).
     """
 
     def __init__(self, seq: Sequence, device: torch.device,
-                 body_model_path: str | os.PathLike | None = None,
-                 body_options: dict | None = None):
+                 body_model_path: str | os.PathLike | None = None):
+        from ...body.motion import load_motion
+
         self.seq = seq
         self.device = torch.device(device)
         self.body_model_path = body_model_path
-        self.body_options = dict(body_options or {})
+        self.motion_path = seq.path / MOTION_NPZ
+        self.motion = load_motion(self.motion_path)
         self._targets: tuple[int, FrameTargets] | None = None
 
     def targets(self, resolution: int) -> FrameTargets:
@@ -141,8 +143,8 @@ class SequenceInput:
         return self._targets[1]
 
     def body(self):
-        """The sequence's body model on the run's device (shared through the registry)."""
-        from ...body import load_body_model
+        """The motion's body model on the run's device (shared through the registry; an
+        SMPL-family motion's gender picks the file in a folder of models)."""
+        from ...body.registry import load_motion_body
 
-        return load_body_model(self.seq.body_model, self.body_model_path, device=self.device,
-                               **self.body_options)
+        return load_motion_body(self.motion, self.body_model_path, self.device)

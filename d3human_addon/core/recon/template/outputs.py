@@ -18,9 +18,10 @@ import numpy as np
 import torch
 
 from ...body.lbs import linear_blend_skinning
+from ...errors import InputError
 from ...io.atomic import save_npz
 from ...io.ply import write_ply
-from ...io.result import FRAMES_DIR, frame_mesh_path, sequence_reference, update_info
+from ...io.result import FRAMES_DIR, frame_mesh_path, read_info, sequence_reference, update_info
 from ...render.camera import Camera
 from ...render.shading import rasterize_mesh, render_face_labels
 from ...version import __version__
@@ -78,11 +79,12 @@ def write_frames(result_dir: Path, templates: Templates, transforms: torch.Tenso
     """frames/{cloth,body}_NNNNNN.ply for every frame of `transforms` (N, J, 4, 4), one frame
     at a time. Returns {frame: (cloth verts, body verts)} for the frames in `keep`."""
     kept = {}
+    frames_dir = result_dir / FRAMES_DIR
     for i in range(transforms.shape[0]):
         cloth = posed_frame(templates.cloth_verts, templates.cloth_weights, transforms[i])
         body = posed_frame(templates.body_verts, templates.body_weights, transforms[i])
-        write_ply(frame_mesh_path(result_dir / FRAMES_DIR, "cloth", i), cloth, templates.cloth_faces)
-        write_ply(frame_mesh_path(result_dir / FRAMES_DIR, "body", i), body, templates.body_faces)
+        write_ply(frame_mesh_path(frames_dir, "cloth", i), cloth, templates.cloth_faces)
+        write_ply(frame_mesh_path(frames_dir, "body", i), body, templates.body_faces)
         if i in keep:
             kept[i] = (cloth, body)
     return kept
@@ -115,14 +117,17 @@ def write_overlays(result_dir: Path, templates: Templates,
 
 def write_template_record(result_dir: Path, record: RunRecord, meshes: dict) -> dict:
     """result.json after stage 1: the run's identity and software, the stage's settings,
-    timings and final losses, and the mesh checks."""
-    info = update_info(result_dir, {
+    timings and final losses, and the mesh checks (`meshes`, over any earlier entries)."""
+    try:
+        earlier = read_info(result_dir).get("meshes")
+    except InputError:   # a new folder
+        earlier = None
+    return update_info(result_dir, {
         "sequence": sequence_reference(result_dir, record.sequence),
         "body_model": record.body_model, "frames": record.frames, "device": record.device,
         "software": {"d3human": __version__, "python": platform.python_version(),
                      "torch": torch.__version__, "numpy": np.__version__,
                      "threads": torch.get_num_threads()},
+        "meshes": {**(earlier if isinstance(earlier, dict) else {}), **meshes},
     }, stage="template", config=record.config, timings=record.timings,
         final_losses=record.final_losses)
-    info.setdefault("meshes", {}).update(meshes)
-    return update_info(result_dir, {"meshes": info["meshes"]})

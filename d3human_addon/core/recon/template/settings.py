@@ -131,13 +131,9 @@ def _validate(s: TemplateSettings) -> None:
     raise_first_failure(checks, f"profile '{s.profile}'")
 
 
-def available_profiles(path: str | Path = PROFILES_PATH) -> list[str]:
-    """Names of the profiles in the settings file, in the file's order (fastest first)."""
-    return list(read_profiles(path).get("profiles", {}))
-
-
 def profile_descriptions(path: str | Path = PROFILES_PATH) -> dict[str, str]:
-    """{profile name: its one-line description}, in the file's order."""
+    """{profile name: its one-line description}, in the file's order (fastest first): the
+    panel's profile menu."""
     return {name: str((table or {}).get("description", ""))
             for name, table in read_profiles(path).get("profiles", {}).items()}
 

@@ -17,7 +17,6 @@ import numpy as np
 import torch
 
 from ...body.lbs import linear_blend_skinning
-from ...body.motion import load_motion
 from ...body.skin_transfer import transfer_skin_weights
 from ...errors import OptimizationError
 from ...geometry.sdf import MeshSDF
@@ -66,8 +65,8 @@ class TemplateStage(OptimizedStage):
         self.targets = data.targets(settings.resolution)
         self.use_normals = settings.weights.normal > 0 and self.targets.normals is not None
         self.body = data.body()
-        self.motion = load_motion(self.seq.path / "motion.npz")
-        params = self.body.params_from_motion(self.motion, str(self.seq.path / "motion.npz"))
+        self.motion = data.motion
+        params = self.body.params_from_motion(self.motion, str(data.motion_path))
         refine = settings.refine
         self.refiner = MotionRefiner(self.body, params, refine.bones_for(self.body.name),
                                      refine.pose, refine.translation, refine.shape)
@@ -161,16 +160,7 @@ class TemplateStage(OptimizedStage):
         images = self._render(surf, posed, frames)
         terms = self._losses(surf, images, frames, index)
         total = sum(getattr(w, k) * v for k, v in terms.items())
-        self.optimizer.zero_grad(set_to_none=True)
-        if torch.isfinite(total):
-            total.backward()
-            self.optimizer.step()
-            self.field.project()
-        out = {"total": float(total.detach())}
-        out.update({k: float(v.detach()) for k, v in terms.items()})
-        self.losses.append(out)
-        self.timings["optimize_s"] += time.perf_counter() - started
-        return out
+        return self._take_step(total, terms, started)
 
     def _render(self, surf, posed: torch.Tensor, frames: torch.Tensor) -> dict:
         camera = self.targets.camera[frames.to(self.device)]
@@ -222,6 +212,9 @@ class TemplateStage(OptimizedStage):
         return terms
 
     # ---- checkpoints (OptimizedStage) --------------------------------------------------------
+    def _after_step(self) -> None:
+        self.field.project()
+
     def _own_state(self) -> dict:
         return {"field": self.field.state(), "generator": self.generator.get_state(),
                 "torch_rng": torch.get_rng_state()}
