@@ -19,7 +19,7 @@ from d3human_addon.core.recon.request import make_job
 from d3human_addon.core.recon.template.settings import load_settings
 from d3human_addon.core.recon.template.stage import TemplateStage
 
-from .conftest import SMALL, request, stage_input
+from ..conftest import SMALL, request, stage_input
 
 E2E_STEPS = 150
 

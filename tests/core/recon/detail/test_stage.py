@@ -28,7 +28,7 @@ from d3human_addon.core.recon.job import Job
 from d3human_addon.core.io.ply import write_ply
 from d3human_addon.core.recon.request import make_job
 
-from .conftest import request, stage_input
+from ..conftest import request, stage_input
 
 STAGE1 = {"resolution": 80, "frames_per_step": 2, "steps": 25,
           "grid": {"cell": 0.03, "margin": 0.09}, "extract": {"previews": 0}}

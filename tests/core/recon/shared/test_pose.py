@@ -1,4 +1,4 @@
-"""Motion residuals and the sparse skinning of the clothed field."""
+"""Motion residuals of the refiner, and the sparse skinning the clothed field poses with."""
 
 import numpy as np
 import pytest
