@@ -8,7 +8,8 @@ import os
 import sys
 
 from ..core.errors import InputError
-from ..core.synth.registry import GARMENTS
+from ..core.synth.inputs import INPUT_KINDS
+from ..core.synth.registry import DYNAMICS, GARMENTS
 
 HELP = "render a synthetic clothed-human sequence (Cycles, CPU) with exact ground truth"
 
@@ -35,6 +36,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "deviations per axis): 19 major joints 1.5 deg per-sequence bias "
                              "+ 1 deg per-frame jitter, root orientation 1 + 0.5 deg, root "
                              "position 6 + 3 mm, phenotype 0.03 (default 1; 0 = exact)")
+    parser.add_argument("--dynamics", default="skinned", choices=DYNAMICS,
+                        help="how the clothing moves: linear blend skinning (skinned), or "
+                             "loose pieces (the dress's skirt) simulated with Blender's cloth "
+                             "solver over the posed body after a settling phase, so they "
+                             "swing, drape and lag (sim; tight pieces stay skinned). The "
+                             "motion turns once per sequence: keep frames/fps at 0.7 s or "
+                             "more, or the cloth whips round (docs/synth.md)")
+    parser.add_argument("--motion-noise", default="iid", choices=("iid", "drift"),
+                        help="kind of that noise: independent per frame (iid, the figures "
+                             "above) or estimator-like (drift): slow error correlated over "
+                             "~10 frames on all 104 bones (1.35 deg per axis), root "
+                             "orientation 3 / 6 / 1.5 deg and position 6.5 / 5 / 30 mm about "
+                             "and along the camera's x / y / z (depth), 0.3 deg + 1 mm "
+                             "jitter, phenotype 0.03; calibrated against `d3human prepare` "
+                             "(docs/synth.md)")
+    parser.add_argument("--inputs", default="exact", choices=INPUT_KINDS,
+                        help="what a reconstruction starts from: the exact render passes "
+                             "(exact); masks/ from `d3human prepare` on the rendered video.mp4 "
+                             "and no normals/ (masks); masks, camera and motion all from "
+                             "prepare, no normals, score with `eval --align` (prepared). The "
+                             "exact labels go to ground_truth/masks/; masks and prepared need "
+                             "MediaPipe and --resolution 128 or more (docs/prepare.md)")
     parser.add_argument("--samples", type=int, default=16, help="Cycles samples per pixel")
     parser.add_argument("--threads", type=int, default=2, help="CPU threads for Cycles")
     parser.add_argument("--fov", type=float, default=45.0, help="vertical field of view, degrees")
@@ -65,24 +88,33 @@ def parse_phenotype(text: str | None, seed: int) -> tuple[float, ...] | None:
 
 def run(args: argparse.Namespace) -> int:
     from ..core.io.atomic import atomic_dir
+    from ..core.synth.dynamics import simulate
+    from ..core.synth.inputs import check_ready, replace_inputs
     from ..core.synth.sequence import SynthConfig, prepare, write_sequence
 
     config = SynthConfig(garment=args.garment, frames=args.frames, resolution=args.resolution,
                          motion=args.motion, seed=args.seed, fps=args.fps, samples=args.samples,
                          threads=args.threads, fov_deg=args.fov,
                          phenotype=parse_phenotype(args.phenotype, args.seed),
-                         noise_scale=args.noise_scale)
+                         noise_scale=args.noise_scale, dynamics=args.dynamics,
+                         motion_noise=args.motion_noise,
+                         inputs=args.inputs)
     config.check()
     if os.path.exists(args.out) and not args.overwrite:
         raise InputError(f"{args.out} already exists (use --overwrite to replace it)")
     try:
         from ..scene.render_synth import render_sequence
+        from ..scene.simulate_synth import simulate_cloth
     except ImportError as exc:
         raise InputError(f"synth renders with Blender's Cycles and needs the bpy module ({exc})") \
             from None
+    check_ready(config.inputs)
     data = prepare(config)
+    if config.dynamics == "sim":
+        data = simulate(data, simulate_cloth)
     with atomic_dir(args.out, overwrite=args.overwrite) as tmp:
         info = write_sequence(tmp, data, render_sequence)
+        replace_inputs(tmp, config.inputs)
     print(json.dumps({"sequence": os.path.abspath(args.out), "frames": config.frames,
                       "seconds_per_frame": info["render"]["seconds_per_frame"],
                       "prepare_seconds": info["stats"]["prepare_seconds"]}), file=sys.stdout)

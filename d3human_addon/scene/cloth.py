@@ -30,6 +30,16 @@ def _rest_coordinates(obj) -> np.ndarray:
     return co.reshape(-1, 3)
 
 
+def apply_preset(settings, preset) -> None:
+    """Mass and stiffnesses of a `core.garment_kinds.ClothPreset` onto Blender's
+    ClothSettings (the cloth set-up here and the synthetic sequences' simulation share it)."""
+    settings.mass = preset.mass
+    settings.tension_stiffness = preset.tension
+    settings.compression_stiffness = preset.compression
+    settings.shear_stiffness = preset.shear
+    settings.bending_stiffness = preset.bending
+
+
 def prepare_cloth(garment, body, preset: str = "shirt", tight: float = 0.01,
                   loose: float = 0.04, frame_start: int | None = None,
                   frame_end: int | None = None):
@@ -56,11 +66,7 @@ def prepare_cloth(garment, body, preset: str = "shirt", tight: float = 0.01,
     cloth = next((m for m in garment.modifiers if m.type == 'CLOTH'), None) \
         or garment.modifiers.new("Cloth", 'CLOTH')
     s = cloth.settings
-    s.mass = settings_preset.mass
-    s.tension_stiffness = settings_preset.tension
-    s.compression_stiffness = settings_preset.compression
-    s.shear_stiffness = settings_preset.shear
-    s.bending_stiffness = settings_preset.bending
+    apply_preset(s, settings_preset)
     s.air_damping = settings_preset.air_damping
     s.quality = settings_preset.quality
     s.vertex_group_mass = PIN_GROUP

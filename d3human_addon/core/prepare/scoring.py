@@ -1,6 +1,7 @@
 """Scoring a prepared sequence against a synthetic one's ground truth (tests and bench).
 
-Only `d3human synth` sequences have the truth: masks/ (exact labels) and
+Only `d3human synth` sequences have the truth: the exact labels (masks/, or
+ground_truth/masks/ when `synth --inputs masks|prepared` replaced masks/ with prepare's) and
 ground_truth/motion.npz (exact anny motion). The prepared sequence is compared frame by
 frame through sequence.json's record of the source frames it kept.
 - person IoU: labels > 0 vs the true labels > 0; clothing IoU: labels == 2 vs == 2;
@@ -43,18 +44,28 @@ def _iou(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.logical_and(a, b).sum() / union) if union else 1.0
 
 
+def exact_masks_folder(truth: Path) -> Path:
+    """The exact label maps of a synthetic sequence (ground_truth/masks/ when present)."""
+    kept = Path(truth) / "ground_truth" / L.MASKS
+    return kept if kept.is_dir() else Path(truth) / L.MASKS
+
+
+def label_scores(ours: np.ndarray, gt: np.ndarray) -> dict[str, float]:
+    """Person, clothing and body IoU of one (H, W) label map against the true one."""
+    if ours.shape != gt.shape:
+        ours = resize_labels(ours, (gt.shape[1], gt.shape[0]))
+    return {"person_iou": _iou(ours > 0, gt > 0), "cloth_iou": _iou(ours == 2, gt == 2),
+            "body_iou": _iou(ours == 1, gt == 1)}
+
+
 def mask_scores(prepared: Path, truth: Path) -> dict[str, float]:
     """Mean person IoU, clothing IoU and body IoU over the prepared frames."""
-    prepared, truth = Path(prepared), Path(truth)
-    person, cloth, body = [], [], []
-    for i, src in enumerate(kept_source_frames(prepared)):
-        ours = L.read_image(prepared / L.MASKS / L.frame_name(i))
-        gt = L.read_image(truth / L.MASKS / L.frame_name(src))
-        if ours.shape != gt.shape:
-            ours = resize_labels(ours, (gt.shape[1], gt.shape[0]))
-        person.append(_iou(ours > 0, gt > 0))
-        cloth.append(_iou(ours == 2, gt == 2))
-        body.append(_iou(ours == 1, gt == 1))
+    prepared, exact = Path(prepared), exact_masks_folder(Path(truth))
+    frames = [label_scores(L.read_image(prepared / L.MASKS / L.frame_name(i)),
+                           L.read_image(exact / L.frame_name(src)))
+              for i, src in enumerate(kept_source_frames(prepared))]
+    person, cloth, body = ([f[k] for f in frames] for k in ("person_iou", "cloth_iou",
+                                                              "body_iou"))
     return {"person_iou": float(np.mean(person)), "cloth_iou": float(np.mean(cloth)),
             "body_iou": float(np.mean(body)), "min_person_iou": float(np.min(person)),
             "min_cloth_iou": float(np.min(cloth))}
@@ -88,4 +99,5 @@ def score(prepared: str | Path, truth: str | Path) -> dict:
     return {**mask_scores(Path(prepared), Path(truth)), **joint_error(Path(prepared), Path(truth))}
 
 
-__all__ = ["EVAL_BONES", "score", "mask_scores", "joint_error", "kept_source_frames"]
+__all__ = ["EVAL_BONES", "score", "mask_scores", "label_scores", "exact_masks_folder",
+           "joint_error", "kept_source_frames"]

@@ -4,8 +4,9 @@ A cut piece (top or bottom) is cut out of the body surface along smooth hem line
 level of a per-vertex field made from heights and from the arc length along the arm/leg
 bones), then inflated by an ease (looser than the body, loosest at free hems), smoothed and
 pushed out so that it bridges the armpits and crotch instead of folding into them, and given
-procedural wrinkles. The result is an open surface (boundary loops at neck, sleeves, waist,
-legs), outside the body by at least a clearance. A skirt piece is lofted instead (skirt.py).
+procedural wrinkles. The result is an open surface (boundary loops at neck, sleeves or
+armholes, waist, legs), outside the body by at least a clearance. A skirt piece is lofted
+instead (skirt.py).
 
 All coordinates are canonical (anny's rest A-pose): Z up, metres, facing -Y, left on +X.
 """
@@ -19,7 +20,7 @@ import numpy as np
 from ..errors import InputError
 from ..geometry.proximity import MeshProximity
 from . import meshops
-from .registry import GARMENTS, CutSpec, SkirtSpec, SynthGarment
+from .registry import GARMENTS, CutSpec, SkirtSpec, StrapSpec, SynthGarment
 from .rig import ARM_BONES, LEG_BONES, BodyRig, push_outside
 from .skirt import build_skirt
 
@@ -91,6 +92,45 @@ def _limb_field(rig: BodyRig, bones: tuple[str, ...], chain_names: list[str], en
     return np.where(on_limb, hem - metres, np.inf)
 
 
+def waist_height(rig: BodyRig, outfit_overlap: bool) -> float:
+    """Height of a bottom's waistband (a cut bottom's or a skirt's), metres: at the hip bones,
+    raised by OVERLAP to tuck under the hem of a top of the same garment."""
+    return float(rig.joint("root")[2] + HEM_ABOVE_PELVIS + (OVERLAP if outfit_overlap else 0.0))
+
+
+def _quadrant_field(across: np.ndarray, up: np.ndarray, corner: float) -> np.ndarray:
+    """Distance (metres, in the (across, up) plane) to the region across > 0 and up > 0 with
+    its corner rounded by `corner`: positive outside it, negative (down to -corner) inside."""
+    return np.hypot(np.clip(corner - across, 0.0, None), np.clip(corner - up, 0.0, None)) - corner
+
+
+def strap_fields(rig: BodyRig, straps: StrapSpec) -> list[np.ndarray]:
+    """The fields of a sleeveless top (>= 0 on it): neck, neckline, armholes, arms.
+
+    Seen from the front, the neck opening is the region nearer the midline than the straps'
+    inner edge and above the neckline (lower at the front than at the back), the armholes
+    the region beyond their outer edge and above the armhole line, both with rounded
+    corners; the straps are what is left between them over the shoulders, up to the neck
+    joint's height (the neck). Below the armhole line the arms (skinning weight of the arm
+    bones above one half) are cut off; above it the shoulder's skin that the arm bones
+    share stays under the straps.
+    """
+    x, y, z = rig.verts.T
+    neck = rig.joint("neck01")
+    shoulder = 0.5 * (abs(rig.joint("upperarm01.L")[0]) + abs(rig.joint("upperarm01.R")[0]))
+    shoulder_z = 0.5 * (rig.joint("upperarm01.L")[2] + rig.joint("upperarm01.R")[2])
+    side = np.abs(x - neck[0])
+    # Front (-Y) to back over the shoulders: a smooth step across the neck joint's plane.
+    back = np.clip((y - neck[1]) / 0.06 + 0.5, 0.0, 1.0)
+    back = back * back * (3.0 - 2.0 * back)
+    neckline = neck[2] - (straps.front_drop * (1.0 - back) + straps.back_drop * back)
+    neck_hole = _quadrant_field(straps.inner * shoulder - side, z - neckline, straps.corner)
+    armhole_z = shoulder_z - straps.armhole_drop
+    armholes = _quadrant_field(side - straps.outer * shoulder, z - armhole_z, straps.corner)
+    arms = np.maximum(0.1 * (0.5 - rig.group_weight(ARM_BONES, None)), z - armhole_z)
+    return [neck[2] - z, neck_hole, armholes, arms]
+
+
 def piece_fields(rig: BodyRig, spec: CutSpec, outfit_overlap: bool) -> tuple[np.ndarray, list]:
     """The hem field of a piece (>= 0 on the piece) and its free-hem fields (for the ease).
 
@@ -105,12 +145,16 @@ def piece_fields(rig: BodyRig, spec: CutSpec, outfit_overlap: bool) -> tuple[np.
         # A crew neck: a plane through the neck base, lower at the front (-Y) than the back.
         neckline = (neck[2] - 0.012 + 0.45 * (rig.verts[:, 1] - neck[1])) - z
         bottom = z - (pelvis + HEM_ABOVE_PELVIS)
-        sleeves = [_limb_field(rig, ARM_BONES, ["upperarm01", "lowerarm01", "wrist"],
-                               spec.sleeve_end, s) for s in "LR"]
-        field = np.minimum.reduce([neckline, bottom] + sleeves)
-        free = [bottom] + sleeves
+        if spec.straps is not None:
+            field = np.minimum.reduce([bottom] + strap_fields(rig, spec.straps))
+            free = [bottom]
+        else:
+            sleeves = [_limb_field(rig, ARM_BONES, ["upperarm01", "lowerarm01", "wrist"],
+                                   spec.sleeve_end, s) for s in "LR"]
+            field = np.minimum.reduce([neckline, bottom] + sleeves)
+            free = [bottom] + sleeves
     else:
-        waist = (pelvis + HEM_ABOVE_PELVIS + (OVERLAP if outfit_overlap else 0.0)) - z
+        waist = waist_height(rig, outfit_overlap) - z
         legs = [_limb_field(rig, LEG_BONES, ["upperleg01", "lowerleg01", "foot"],
                             spec.leg_end, s) for s in "LR"]
         # Arms hang beside the hips in the A-pose; their skin is never part of a bottom.
@@ -177,7 +221,7 @@ def build_piece(rig: BodyRig, body: MeshProximity, spec: CutSpec, outfit_overlap
     ease = spec.ease + spec.hem_ease * loose
     if spec.part == "bottom":
         # A snug waistband over the top few centimetres (under the top's hem when layered).
-        waist_z = rig.joint("root")[2] + HEM_ABOVE_PELVIS + (OVERLAP if outfit_overlap else 0.0)
+        waist_z = waist_height(rig, outfit_overlap)
         band = np.clip((attrs["z"] - (waist_z - 0.05)) / 0.02, 0.0, 1.0)
         ease = ease * (1.0 - band) + WAISTBAND_EASE * band
     shell = inflate(verts, faces, normal, ease, body)
@@ -200,7 +244,9 @@ def build_garment(rig: BodyRig, name: str, seed: int = 0) -> Garment:
     rng = np.random.default_rng(seed)
     body = MeshProximity(rig.verts, rig.outer_faces)
     layered = _has_top(garment)
-    parts = [build_skirt(rig, body, piece.shape, rng) if isinstance(piece.shape, SkirtSpec)
+    waist = waist_height(rig, layered)
+    parts = [build_skirt(rig, body, piece.shape, rng, waist)
+             if isinstance(piece.shape, SkirtSpec)
              else build_piece(rig, body, piece.shape, layered, rng) for piece in garment.pieces]
     verts, faces = meshops.concat_meshes(parts)
     pieces = np.concatenate([np.full(len(v), i, np.int64) for i, (v, _) in enumerate(parts)])
@@ -208,5 +254,6 @@ def build_garment(rig: BodyRig, name: str, seed: int = 0) -> Garment:
 
 
 def _has_top(garment: SynthGarment) -> bool:
-    """Whether a bottom's waist must rise to tuck under the hem of a top of the same garment."""
+    """Whether a bottom's (or a waist skirt's) waist must rise to tuck under the hem of a top
+    of the same garment."""
     return any(isinstance(p.shape, CutSpec) and p.shape.part == "top" for p in garment.pieces)

@@ -1,4 +1,5 @@
-"""Procedural motions for anny in its "local-ref" pose parameterization, and estimator noise.
+"""Procedural motions for anny in its "local-ref" pose parameterization, and estimator noise
+(`add_noise`: i.i.d. on 19 major bones; `add_drift`: slow, on every bone, deepest in depth).
 
 Motions are bone rotations on top of anny's rest A-pose; `AnnyBody.pose_from_rotations`
 turns them into anny's "local-ref" pose (motion.npz "pose", (N, 104, 4, 4)). Bone c turns
@@ -177,17 +178,152 @@ def add_noise(rotations: np.ndarray, root_offset: np.ndarray, phenotype: np.ndar
     Returns:
         noisy rotations (N, J, 3, 3), root_offset (N, 3), phenotype (6,), float64.
     """
-    n = rotations.shape[0]
     index = {name: i for i, name in enumerate(bone_labels)}
     bones = [0] + [index[b] for b in MAJOR_BONES]
     bias = np.radians([noise.root_bias_deg] + [noise.rotation_bias_deg] * len(MAJOR_BONES))
     jitter = np.radians([noise.root_jitter_deg] + [noise.rotation_jitter_deg] * len(MAJOR_BONES))
-    aa = (rng.normal(size=(1, len(bones), 3)) * bias[None, :, None]
-          + rng.normal(size=(n, len(bones), 3)) * jitter[None, :, None])
+    d = _iid_draws(rng, rotations.shape[0], phenotype.shape)
+    aa = d["bias"] * bias[None, :, None] + d["jitter"] * jitter[None, :, None]
     noisy = rotations.copy()
     # Left-multiplied: the error is a small extra turn in the same axes as the motion.
     noisy[:, bones] = axis_angle_matrix(aa) @ noisy[:, bones]
-    offset = root_offset + (rng.normal(size=(1, 3)) * noise.translation_bias_m
-                            + rng.normal(size=(n, 3)) * noise.translation_jitter_m)
+    offset = root_offset + (d["translation_bias"] * noise.translation_bias_m
+                            + d["translation_jitter"] * noise.translation_jitter_m)
+    shape = np.clip(phenotype + d["phenotype"] * noise.phenotype_sigma, 0, 1)
+    return noisy, offset, shape
+
+
+def _iid_draws(rng: np.random.Generator, frames: int, phenotype_shape: tuple) -> dict:
+    """The standard normal draws of `add_noise`, in its order (the root and MAJOR_BONES)."""
+    bones = 1 + len(MAJOR_BONES)
+    return {"bias": rng.normal(size=(1, bones, 3)), "jitter": rng.normal(size=(frames, bones, 3)),
+            "translation_bias": rng.normal(size=(1, 3)),
+            "translation_jitter": rng.normal(size=(frames, 3)),
+            "phenotype": rng.normal(size=phenotype_shape)}
+
+
+@dataclass(frozen=True)
+class DriftSpec:
+    """Estimator-like motion error (`--motion-noise drift`): slow, on every bone, and larger
+    along the camera's viewing axis than across it. Standard deviations.
+
+    Calibrated against the project's own estimator, `d3human prepare`, on the videos of
+    `d3human synth` sequences (tuning seeds 0 and 1, tshirt-shorts, turn, 24 frames, 256 px,
+    the true 45-degree field of view), scored against the truth in camera axes by
+    `bench/motion_noise.py`; its tables are in docs/synth.md. Per-frame Procrustes error of
+    the 17 joints of `prepare.scoring.EVAL_BONES`: prepare 19.4 / 18.3 mm, drift 19.5 +- 3.7
+    mm (32 draws). Published estimators err more on real video (HMR 2.0, Goel et al. ICCV
+    2023: 44.5 / 54.3 mm PA-MPJPE on 3DPW; `--noise-scale 2.5` gives 48.6 mm here) and most
+    in depth (RootNet, Moon et al. ICCV 2019: 23.3 / 23.0 / 108.1 mm mean x / y / z root
+    error on Human3.6M).
+
+    bone_drift_deg: slow error per axis on each bone but the root (all 103 of anny's),
+        isotropic, as prepare's is about equal about the camera's three axes (3.4 / 2.7 /
+        2.7 degrees rms on the 19 bones it fits); sized so that the joint error matches.
+    root_drift_deg: slow error of the whole body's orientation about the camera's x (right),
+        y (down: a turn about the vertical) and z (viewing) axes: prepare's rms, 3.1 / 3.6,
+        5.9 / 6.7 and 1.5 / 1.4 degrees (an image constrains out-of-plane turns least).
+    root_drift_m: slow error of the root position along the camera's x, y and z (depth):
+        prepare's varies over the frames by 4.8 / 5.1, 2.1 / 3.1 and 15.9 / 21.1 mm (std).
+    jitter_deg / translation_jitter_m: independent per-frame error on every bone (root
+        included, isotropic) and on the root position. Small, since prepare's error is
+        smooth (its autocorrelation falls off gradually); a choice, not a measured figure.
+    correlation_frames: the slow errors' autocorrelation is exp(-(lag / correlation_frames)^2)
+        (lag in frames): issue 17's "correlated over ~8-12 frames". Not scaled by `scaled`.
+    phenotype_sigma: per-sequence error on each phenotype value (clipped to [0, 1]), as
+        iid's. On anny it moves the canonical vertices by 14.5 +- 10.2 mm, mostly through
+        the height (sd 49 mm); prepare's shape error is 13.6 / 15.2 mm once its scale is
+        removed. Prepare's scale error (the body 8-9% too small and 0.29-0.32 m too near,
+        the size/distance ambiguity of one camera) is left out: the realistic tier keeps
+        the exact camera and is scored without alignment.
+    """
+
+    bone_drift_deg: float = 1.35
+    root_drift_deg: tuple[float, float, float] = (3.0, 6.0, 1.5)
+    root_drift_m: tuple[float, float, float] = (0.0065, 0.005, 0.03)
+    jitter_deg: float = 0.3
+    translation_jitter_m: float = 0.001
+    correlation_frames: float = 10.0
+    phenotype_sigma: float = 0.03
+
+    def scaled(self, factor: float) -> "DriftSpec":
+        def scale(v):
+            return tuple(factor * x for x in v) if isinstance(v, (tuple, list)) else factor * v
+
+        return DriftSpec(**{k: scale(v) for k, v in asdict(self).items()
+                            if k != "correlation_frames"},
+                         correlation_frames=self.correlation_frames)
+
+
+NOISE_KINDS = ("iid", "drift")
+
+
+def noise_spec(kind: str, iid: NoiseSpec, scale: float) -> NoiseSpec | DriftSpec:
+    """The scaled spec of a --motion-noise kind: `iid` (the NoiseSpec given) or `drift`."""
+    if kind not in NOISE_KINDS:
+        raise InputError(f"unknown motion noise {kind!r}; choose one of {', '.join(NOISE_KINDS)}")
+    return iid.scaled(scale) if kind == "iid" else DriftSpec().scaled(scale)
+
+
+def slow_noise(rng: np.random.Generator, frames: int, shape: tuple,
+               correlation_frames: float) -> np.ndarray:
+    """Stationary Gaussian process over frames, unit variance, correlated over a few frames.
+
+    White noise filtered by a Gaussian kernel of std correlation_frames / 2, so that the
+    autocorrelation at lag k is exp(-(k / correlation_frames)^2) (0.99 at lag 1 for 10
+    frames, 1/e at 10). The white noise runs past both ends: no edge effects.
+    Returns:
+        (frames, *shape) float64.
+    """
+    sigma = max(correlation_frames / 2.0, 1e-6)
+    radius = int(np.ceil(4.0 * sigma))
+    kernel = np.exp(-0.5 * (np.arange(-radius, radius + 1) / sigma) ** 2)
+    kernel /= np.sqrt(np.sum(kernel ** 2))
+    white = rng.normal(size=(frames + 2 * radius,) + tuple(shape))
+    return sum(w * white[k:k + frames] for k, w in enumerate(kernel))
+
+
+def add_drift(rotations: np.ndarray, root_offset: np.ndarray, phenotype: np.ndarray,
+              noise: DriftSpec, rng: np.random.Generator,
+              camera_rotation: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A pose estimator's view of the exact motion: slow error on every bone, the root
+    drifting most along the camera's viewing axis, and a wrong phenotype.
+
+    Args:
+        rotations: (N, J, 3, 3) exact, as `build_rotations` makes them (bone 0 = the root).
+        root_offset: (N, 3) metres, world.  phenotype: (6,) in [0, 1].
+        camera_rotation: (3, 3) world -> camera rotation (OpenCV axes: z is the view ray).
+    Returns:
+        noisy rotations (N, J, 3, 3), root_offset (N, 3), phenotype (6,), float64.
+    """
+    n, bones = rotations.shape[:2]
+    cam = np.asarray(camera_rotation, np.float64)
+    corr = noise.correlation_frames
+    # Row vectors in camera axes times the world -> camera rotation give world axes.
+    root = slow_noise(rng, n, (1, 3), corr) * np.radians(noise.root_drift_deg) @ cam
+    limbs = slow_noise(rng, n, (bones - 1, 3), corr) * np.radians(noise.bone_drift_deg)
+    aa = (np.concatenate([root, limbs], axis=1)
+          + rng.normal(size=(n, bones, 3)) * np.radians(noise.jitter_deg))
+    # Left-multiplied: a small extra turn in the axes of the motion (world axes for the root;
+    # the other bones' errors are isotropic, so their axes need no conversion).
+    noisy = axis_angle_matrix(aa) @ rotations
+    drift = slow_noise(rng, n, (3,), corr) * np.asarray(noise.root_drift_m) @ cam
+    offset = root_offset + drift + rng.normal(size=(n, 3)) * noise.translation_jitter_m
     shape = np.clip(phenotype + rng.normal(size=phenotype.shape) * noise.phenotype_sigma, 0, 1)
     return noisy, offset, shape
+
+
+def add_motion_noise(rotations: np.ndarray, root_offset: np.ndarray, phenotype: np.ndarray,
+                     bone_labels: list[str], noise: NoiseSpec | DriftSpec,
+                     rng: np.random.Generator, camera_rotation: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`add_noise` for a NoiseSpec, `add_drift` for a DriftSpec (arguments as theirs).
+
+    Drift draws from a child of `rng` and then advances `rng` exactly as `add_noise` would,
+    so that what a seed draws after the noise (the colours) is the same for both kinds.
+    """
+    if isinstance(noise, NoiseSpec):
+        return add_noise(rotations, root_offset, phenotype, bone_labels, noise, rng)
+    child = rng.spawn(1)[0]
+    _iid_draws(rng, rotations.shape[0], phenotype.shape)
+    return add_drift(rotations, root_offset, phenotype, noise, child, camera_rotation)

@@ -30,8 +30,10 @@ from ..errors import InputError
 from ..io.atomic import save_npz, write_json
 from ..io.ply import write_ply
 from . import garments as G
-from .motion import MOTIONS, NoiseSpec, add_noise, build_rotations
-from .registry import GARMENTS, SynthGarment
+from .inputs import INPUT_KINDS
+from .motion import (MOTIONS, NOISE_KINDS, NoiseSpec, add_motion_noise, build_rotations,
+                     noise_spec)
+from .registry import DYNAMICS, GARMENTS, SynthGarment
 from .rig import BodyRig
 from .scene_spec import LABEL_BODY, LABEL_CLOTH, MaterialSpec, MeshTrack, RenderSpec
 from .skinning import garment_weights, resolve_collisions
@@ -42,6 +44,8 @@ SKIN_TONES = ((0.80, 0.56, 0.44), (0.62, 0.42, 0.30), (0.40, 0.25, 0.16), (0.88,
 CLOTH_COLOURS = ((0.70, 0.08, 0.08), (0.08, 0.20, 0.60), (0.10, 0.45, 0.15), (0.85, 0.65, 0.10),
                  (0.35, 0.10, 0.50), (0.05, 0.05, 0.05), (0.90, 0.90, 0.88))
 FRAME_MARGIN = 1.12       # image-space margin around the person's extent over all frames
+# world -> camera rotation of `frame_camera`: level, looking along +Y (camera z = world Y)
+CAMERA_ROTATION = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 
 
 @dataclass(frozen=True)
@@ -50,6 +54,11 @@ class SynthConfig:
 
     phenotype: 6 values in [0, 1] (anny's order) or None for a seeded random adult.
     noise_scale: multiplies the default NoiseSpec (0 gives motion.npz == ground truth).
+    motion_noise: "iid" (NoiseSpec) | "drift" (motion.DriftSpec: slow error on every
+        bone, the root drifting most along the view ray); noise_scale scales either.
+    inputs: "exact" | "masks" | "prepared" (inputs.INPUT_KINDS; applied by
+        inputs.replace_inputs after rendering).
+    dynamics: "skinned" | "sim" (registry.DYNAMICS; "sim" is applied by dynamics.simulate).
     fov_deg: vertical field of view of the camera.
     """
 
@@ -65,6 +74,9 @@ class SynthConfig:
     phenotype: tuple[float, ...] | None = None
     noise: NoiseSpec = field(default_factory=NoiseSpec)
     noise_scale: float = 1.0
+    motion_noise: str = "iid"
+    inputs: str = "exact"
+    dynamics: str = "skinned"
 
     def check(self) -> None:
         """ConfigError naming the first setting out of range (the CLI's flags share the
@@ -84,6 +96,12 @@ class SynthConfig:
             (10.0 <= self.fov_deg <= 120.0,
              f"fov_deg must be in 10..120 degrees, got {self.fov_deg}"),
             (self.noise_scale >= 0, f"noise_scale must be >= 0, got {self.noise_scale}"),
+            (self.motion_noise in NOISE_KINDS, f"motion_noise {self.motion_noise!r}: choose "
+                                               f"one of {', '.join(NOISE_KINDS)}"),
+            (self.inputs in INPUT_KINDS, f"inputs {self.inputs!r}: choose one of "
+                                         f"{', '.join(INPUT_KINDS)}"),
+            (self.dynamics in DYNAMICS, f"dynamics {self.dynamics!r}: choose one of "
+                                        f"{', '.join(DYNAMICS)}"),
             (phenotype_ok, "phenotype needs 6 values in [0, 1]"),
         ], "synthetic sequence")
 
@@ -136,7 +154,7 @@ def frame_camera(points: np.ndarray, resolution: int, fov_deg: float) -> tuple[n
     # Extent is measured on the nearest plane of the box, where perspective enlarges it most.
     distance = max(half[2], half[0]) / tan
     eye = np.array([centre[0], lo[1] - distance, centre[2]])
-    rotation = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+    rotation = CAMERA_ROTATION
     world_to_camera = np.eye(4)
     world_to_camera[:3, :3] = rotation
     world_to_camera[:3, 3] = -rotation @ eye
@@ -197,8 +215,9 @@ def prepare(config: SynthConfig) -> SynthData:
 
     rotations, offset = build_rotations(rig.bone_labels, config.frames, config.motion,
                                         entry.leg_motion_scale)
-    noisy_rot, noisy_off, noisy_shape = add_noise(rotations, offset, phenotype, rig.bone_labels,
-                                                  config.noise.scaled(config.noise_scale), rng)
+    noisy_rot, noisy_off, noisy_shape = add_motion_noise(
+        rotations, offset, phenotype, rig.bone_labels,
+        noise_spec(config.motion_noise, config.noise, config.noise_scale), rng, CAMERA_ROTATION)
     with torch.no_grad():
         pose = _pose(body, rotations, offset, phenotype)
         noisy_pose = _pose(body, noisy_rot, noisy_off, noisy_shape)
@@ -307,7 +326,8 @@ def write_sequence(folder: str | os.PathLike, data: SynthData, render) -> dict:
     encode_video(folder, data.config.fps)
     config = asdict(data.config)
     info = {"format": "d3human-synth", "version": 1, "config": config,
-            "noise": asdict(data.config.noise.scaled(data.config.noise_scale)),
+            "noise": {"kind": data.config.motion_noise, **asdict(noise_spec(
+                data.config.motion_noise, data.config.noise, data.config.noise_scale))},
             "stats": data.stats, "render": {**timings, "total_seconds": render_seconds}}
     write_json(folder / "synth.json", json.loads(json.dumps(info, default=float)))
     return info

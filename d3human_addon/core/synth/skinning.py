@@ -16,7 +16,7 @@ from . import meshops
 from .garments import Garment
 from .registry import GARMENTS, SkirtSpec
 from .rig import BodyRig
-from .skirt import skirt_heights
+from .skirt import hip_and_hem_heights
 
 EXTRA_SMOOTHING = 10       # Laplacian rounds after the transfer
 POSED_CLEARANCE = 0.003    # metres, cloth kept at least this far outside the posed body
@@ -43,7 +43,7 @@ def garment_weights(garment: Garment, rig: BodyRig) -> np.ndarray:
     for k, piece in enumerate(GARMENTS[garment.name].pieces):
         if not isinstance(piece.shape, SkirtSpec):
             continue
-        _, hip, bottom = skirt_heights(rig, piece.shape)
+        hip, bottom = hip_and_hem_heights(rig, piece.shape)
         below = np.clip((hip - garment.verts[:, 2]) / (hip - bottom), 0.0, 1.0)
         blend = np.where(garment.pieces == k, piece.shape.root_blend * below, 0.0)
         weights = (1.0 - blend[:, None]) * weights + blend[:, None] * root[None]

@@ -1,5 +1,7 @@
 """A skirt piece (registry.SkirtSpec), e.g. the dress: a tube flaring below the hips.
 
+It starts under the arms (a strapless dress) or at the waist (a skirt).
+
 It is lofted rather than cut from the body, because a skirt spans the gap between the legs.
 Each ring is the convex hull of the body's cross-section at its height (arms left out),
 expressed as a radius per angle about a vertical axis through the pelvis, plus the ease;
@@ -50,18 +52,31 @@ def _smooth_rows(values: np.ndarray, iterations: int) -> np.ndarray:
     return values
 
 
-def skirt_heights(rig: BodyRig, spec: SkirtSpec) -> tuple[float, float, float]:
-    """(top, hip, bottom) heights of the skirt, metres, from the body's joints."""
-    top = rig.joint("upperarm01.L")[2] - spec.top_below_shoulder
+def hip_and_hem_heights(rig: BodyRig, spec: SkirtSpec) -> tuple[float, float]:
+    """(hip, bottom) heights of the skirt, metres, from the body's joints."""
     hip = rig.joint("upperleg01.L")[2] - spec.hip_below_hip_joint
     bottom = rig.joint("lowerleg01.L")[2] + spec.hem_above_knee
-    return float(top), float(hip), float(bottom)
+    return float(hip), float(bottom)
+
+
+def skirt_heights(rig: BodyRig, spec: SkirtSpec, waist: float) -> tuple[float, float, float]:
+    """(top, hip, bottom) heights of the skirt, metres, from the body's joints.
+
+    waist: the height of the garment's waistband (garments.waist_height), the top of a
+    skirt whose spec has no top_below_shoulder.
+    """
+    top = (waist if spec.top_below_shoulder is None
+           else rig.joint("upperarm01.L")[2] - spec.top_below_shoulder)
+    return (float(top),) + hip_and_hem_heights(rig, spec)
 
 
 def build_skirt(rig: BodyRig, body: MeshProximity, spec: SkirtSpec,
-                rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """The skirt surface in canonical space: verts (G, 3) float64, faces (F, 3) int64."""
-    top, hip, bottom = skirt_heights(rig, spec)
+                rng: np.random.Generator, waist: float) -> tuple[np.ndarray, np.ndarray]:
+    """The skirt surface in canonical space: verts (G, 3) float64, faces (F, 3) int64.
+
+    waist: see skirt_heights.
+    """
+    top, hip, bottom = skirt_heights(rig, spec, waist)
     rings = int(np.ceil((top - bottom) / RING_SPACING)) + 1
     z = np.linspace(top, bottom, rings)
     theta = np.linspace(0.0, 2.0 * np.pi, ANGLES, endpoint=False)

@@ -11,7 +11,7 @@ from d3human_addon.core.synth.garments import GARMENTS, BodyRig, build_garment, 
 from d3human_addon.core.synth.motion import NoiseSpec
 from d3human_addon.core.synth.sequence import SynthConfig, prepare
 
-LOOPS = {"tshirt-shorts": 7, "longsleeve-pants": 7, "dress": 2}
+LOOPS = {"tshirt-shorts": 7, "longsleeve-pants": 7, "dress": 2, "tank-skirt": 6}
 
 
 @pytest.fixture(scope="module")
@@ -108,6 +108,38 @@ def test_not_self_intersecting(garments, name):
     assert self_intersections(garment.verts, garment.faces) == 0
 
 
+def test_tank_skirt_is_an_open_tank_top_over_an_open_skirt(garments, rig):
+    garment = garments["tank-skirt"]
+    tank, skirt = (garment.verts[garment.pieces == k] for k in (0, 1))
+    tank_faces, skirt_faces = (garment.faces[garment.pieces[garment.faces[:, 0]] == k]
+                               for k in (0, 1))
+    # Neck, two armholes and the hem; the skirt's waistband and hem.
+    assert meshops.boundary_loops(tank_faces) == 4
+    assert meshops.boundary_loops(skirt_faces) == 2
+    shoulder, neck = rig.joint("upperarm01.L"), rig.joint("neck01")
+    # Sleeveless: it ends at the armpits, where a T-shirt's sleeves go on down the arms.
+    assert np.abs(tank[:, 0]).max() < shoulder[0] + 0.03
+    assert np.abs(garments["tshirt-shorts"].verts[:, 0]).max() > shoulder[0] + 0.1
+    # Over the shoulders only the two straps: nothing near the midline, nothing on the arm.
+    over = tank[tank[:, 2] > shoulder[2] + 0.03]
+    side = np.abs(over[:, 0])
+    assert (over[:, 0] > 0).any() and (over[:, 0] < 0).any()
+    assert side.min() > 0.3 * shoulder[0] and side.max() < shoulder[0]
+    # A scoop neckline: the front's midline ends 10 cm or more under the neck joint.
+    front = tank[(np.abs(tank[:, 0]) < 0.02) & (tank[:, 1] < neck[1])]
+    assert front[:, 2].max() < neck[2] - 0.1
+    # The skirt hangs from under the tank's hem to below the knees ...
+    hem = tank[:, 2].min()
+    assert hem + 0.02 < skirt[:, 2].max() < hem + 0.05
+    assert skirt[:, 2].min() < rig.joint("lowerleg01.L")[2] - 0.1
+    # ... its waistband nearer the body than the tank's hem over it (9 and 22 mm on average,
+    # measured) and the two never cross (test_not_self_intersecting): tucked under.
+    signed, _, _ = MeshProximity(rig.verts, rig.faces).signed_distance(
+        np.concatenate([skirt[skirt[:, 2] > hem], tank[tank[:, 2] < skirt[:, 2].max()]]))
+    band = int(np.count_nonzero(skirt[:, 2] > hem))
+    assert signed[:band].mean() + 0.005 < signed[band:].mean()
+
+
 def test_wrinkles_differ_by_seed(rig, garments):
     other = build_garment(rig, "tshirt-shorts", seed=1)
     same = build_garment(rig, "tshirt-shorts", seed=0)
@@ -123,7 +155,8 @@ def test_chain_coordinate_along_a_bent_limb():
     assert np.allclose(metres, [0.5, 1.5, 2.0, 0.0])
 
 
-@pytest.mark.parametrize("name,motion", [("dress", "walk"), ("longsleeve-pants", "dance")])
+@pytest.mark.parametrize("name,motion", [("dress", "walk"), ("longsleeve-pants", "dance"),
+                                         ("tank-skirt", "walk")])
 def test_posed_cloth_stays_outside_and_skirt_weights_are_blended(name, motion):
     data = prepare(SynthConfig(garment=name, frames=6, resolution=64, motion=motion,
                                noise=NoiseSpec(), noise_scale=0.0))
@@ -140,7 +173,7 @@ def test_posed_cloth_stays_outside_and_skirt_weights_are_blended(name, motion):
         ratio = posed / rest
         assert 0.25 < ratio.min() and ratio.max() < 2.5
         assert 0.6 < np.percentile(ratio, 0.1) and np.percentile(ratio, 99.9) < 1.6
-    if name == "dress":
+    if name in ("dress", "tank-skirt"):
         labels = data.bone_labels
         legs = [i for i, b in enumerate(labels) if b.startswith(("upperleg", "lowerleg"))]
         hem = data.canonical_cloth[:, 2] < data.canonical_cloth[:, 2].min() + 0.02
