@@ -18,10 +18,9 @@ import numpy as np
 import torch
 
 from ...body.lbs import linear_blend_skinning
-from ...errors import InputError
 from ...io.atomic import save_npz
 from ...io.ply import write_ply
-from ...io.result import FRAMES_DIR, frame_mesh_path, read_info, sequence_reference, update_info
+from ...io.result import FRAMES_DIR, frame_mesh_path, sequence_reference, update_info
 from ...render.camera import Camera
 from ...render.shading import rasterize_mesh, render_face_labels
 from ...version import __version__
@@ -117,17 +116,14 @@ def write_overlays(result_dir: Path, templates: Templates,
 
 def write_template_record(result_dir: Path, record: RunRecord, meshes: dict) -> dict:
     """result.json after stage 1: the run's identity and software, the stage's settings,
-    timings and final losses, and the mesh checks (`meshes`, over any earlier entries)."""
-    try:
-        earlier = read_info(result_dir).get("meshes")
-    except InputError:   # a new folder
-        earlier = None
+    timings and final losses, and the mesh checks (`meshes`: only stage 1 writes them, so a
+    re-run replaces them whole)."""
     return update_info(result_dir, {
         "sequence": sequence_reference(result_dir, record.sequence),
         "body_model": record.body_model, "frames": record.frames, "device": record.device,
         "software": {"d3human": __version__, "python": platform.python_version(),
                      "torch": torch.__version__, "numpy": np.__version__,
                      "threads": torch.get_num_threads()},
-        "meshes": {**(earlier if isinstance(earlier, dict) else {}), **meshes},
+        "meshes": meshes,
     }, stage="template", config=record.config, timings=record.timings,
         final_losses=record.final_losses)
