@@ -2,10 +2,12 @@
 
     .venv/bin/python bench/full.py [--tier clean|realistic|raw[,...]] [--seeds 2,3]
                                    [--garments G1,G2,...] [--frames 24] [--resolution 256]
+                                   [--motion turn] [--appearance plain]
                                    [--fps 30] [--profile quick] [--device cpu] [--threads 2]
                                    [--work DIR] [--template-steps N] [--detail-steps N]
 
-For each tier, seed and garment: `d3human synth` (motion turn, the tier's flags, `--seed`),
+For each tier, seed and garment: `d3human synth` (`--motion`, default turn; `--appearance`,
+default plain; the tier's flags, `--seed`),
 stage 1 into RESULT_template, then a copy of it through stage 2 into RESULT_full (the same
 stage-1 result, so the comparison isolates stage 2; stage 1 is deterministic, so this equals
 `--stages template` against `--stages template,detail`), `eval` of both against the ground
@@ -71,8 +73,9 @@ from d3human_addon.core.io.result import (FRAMES_DIR, available_frames,  # noqa:
                                           frame_mesh_path)
 from d3human_addon.core.recon.request import ReconstructRequest, make_job  # noqa: E402
 from d3human_addon.core.recon.shared.reports import plot_series, write_png  # noqa: E402
-from d3human_addon.core.synth.registry import GARMENTS as SYNTH_GARMENTS  # noqa: E402
-from sequences import GARMENTS, synth_seconds, synth_turn  # noqa: E402  (bench/'s folder)
+from d3human_addon.core.synth.registry import (APPEARANCES, MOTIONS,  # noqa: E402
+                                               GARMENTS as SYNTH_GARMENTS)
+from sequences import GARMENTS, synth_seconds, synth_sequence  # noqa: E402  (bench/'s folder)
 
 CD_LIMIT_MM = 8.0
 MIN_GAIN = 0.10
@@ -161,9 +164,11 @@ def run_detail(seq: Path, template: Path, out: Path, profile: str, device: str,
 def run_one(args, work: Path, tier: str, garment: str, seed: int) -> dict:
     """synth, stage 1, stage 2 and scoring of one sequence: the figures of one table row."""
     flags, _, align = TIERS[tier]
-    seq = synth_turn(work, garment, args.frames, args.resolution, seed=seed, fps=args.fps,
-                     **flags)
-    tag = "" if (tier, seed) == ("clean", 0) else f"_{tier}_s{seed}"
+    seq = synth_sequence(work, garment, args.frames, args.resolution, seed=seed, fps=args.fps,
+                         motion=args.motion, appearance=args.appearance, **flags)
+    variant = "".join(f"_{v}" for v, d in ((args.motion, "turn"), (args.appearance, "plain"))
+                      if v != d)
+    tag = ("" if (tier, seed) == ("clean", 0) else f"_{tier}_s{seed}") + variant
     stem = work / f"result_{garment}{tag}_{args.profile}_{args.device}"
     template, full = Path(f"{stem}_template"), Path(f"{stem}_full")
     t_template = run_template(seq, template, args.profile, args.device, args.template_steps)
@@ -178,7 +183,7 @@ def run_one(args, work: Path, tier: str, garment: str, seed: int) -> dict:
     err = result["detail"]["normal_error_deg"]
     inside, hit, low, total = penetration(full)
     loops = len(boundary_loops(read_mesh(frame_mesh_path(full / FRAMES_DIR, "cloth", 0))[1]))
-    plot = work / "previews" / f"cd_{tier}_{garment}_s{seed}.png"
+    plot = work / "previews" / f"cd_{tier}_{garment}_s{seed}{variant}.png"
     write_png(plot, plot_series({
         "full all": [f["cd_mm"]["all"] for f in b["per_frame"]],
         "full cloth": [f["cd_mm"]["cloth"] for f in b["per_frame"]],
@@ -206,7 +211,8 @@ def clean_header(args, device_name: str, seed: int) -> None:
     """Today's table header (the README's stage-2 table comes from it), one per seed."""
     print(f"# full pipeline benchmark (template vs template + detail)\n\n{device_name} "
           f"({args.device}), torch {torch.__version__}, {args.threads} CPU threads, "
-          f"{args.frames} frames at {args.resolution} px, motion turn, profile "
+          f"{args.frames} frames at {args.resolution} px, motion {args.motion}, appearance "
+          f"{args.appearance}, profile "
           f"{args.profile}; tier clean ({TIER_LABELS['clean']}), seed {seed}\n")
     print("| garment | profile | device | template s | detail s | total min | CD all tmpl | "
           "CD all full | gain | CD cloth tmpl/full | CD body tmpl/full | normal err deg "
@@ -228,7 +234,8 @@ def clean_row(args, r: dict) -> None:
 def runs_header(args, device_name: str, tier: str) -> None:
     print(f"# full pipeline benchmark, tier {tier}\n\n{TIER_LABELS[tier]}.\n{device_name} "
           f"({args.device}), torch {torch.__version__}, {args.threads} CPU threads, "
-          f"{args.frames} frames at {args.resolution} px, {args.fps} fps, motion turn, "
+          f"{args.frames} frames at {args.resolution} px, {args.fps} fps, motion {args.motion}, "
+          f"appearance {args.appearance}, "
           f"profile {args.profile}; no acceptance checks\n")
     print("| garment | seed | synth s | template s | detail s | total min | CD all tmpl / full "
           "| gain | CD cloth tmpl/full | CD body tmpl/full | baseline all / cloth / body | "
@@ -298,6 +305,8 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=24)
     parser.add_argument("--resolution", type=int, default=256)
     parser.add_argument("--fps", type=int, default=30)
+    parser.add_argument("--motion", default="turn", choices=MOTIONS)
+    parser.add_argument("--appearance", default="plain", choices=APPEARANCES)
     parser.add_argument("--profile", default="quick")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--threads", type=int, default=2)

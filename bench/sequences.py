@@ -11,28 +11,31 @@ ROOT = Path(__file__).resolve().parents[1]
 GARMENTS = ("tshirt-shorts", "longsleeve-pants", "dress")
 
 
-def synth_turn(work: Path, garment: str, frames: int, resolution: int, seed: int = 0,
+def synth_sequence(work: Path, garment: str, frames: int, resolution: int, seed: int = 0,
                dynamics: str = "skinned", motion_noise: str = "iid", inputs: str = "exact",
-               fps: int = 30) -> Path:
+               fps: int = 30, motion: str = "turn", appearance: str = "plain") -> Path:
     """The sequence folder made by `d3human synth` (motion turn) unless it is there, in a
     child process so that Cycles' log stays out of the printed tables.
 
-    With the defaults (seed 0, skinned, iid noise, exact inputs, 30 fps) the folder is
-    `work/seq_<garment>_<frames>_<resolution>`, as before these options; every setting
-    that differs from its default adds a suffix (`_s2`, `_sim`, `_drift`, `_masks`,
-    `_8fps`), so that one work folder holds every tier and seed.
+    With the defaults (seed 0, skinned, iid noise, exact inputs, 30 fps, motion turn, plain
+    appearance) the folder is `work/seq_<garment>_<frames>_<resolution>`, as before these
+    options; every setting that differs from its default adds a suffix (`_s2`, `_sim`,
+    `_drift`, `_masks`, `_8fps`, `_squat`, `_varied`), so that one work folder holds every
+    tier and seed.
     """
     name = f"seq_{garment}_{frames}_{resolution}"
     for value, default, tag in ((seed, 0, f"s{seed}"), (dynamics, "skinned", dynamics),
                                 (motion_noise, "iid", motion_noise), (inputs, "exact", inputs),
-                                (fps, 30, f"{fps}fps")):
+                                (fps, 30, f"{fps}fps"), (motion, "turn", motion),
+                                (appearance, "plain", appearance)):
         if value != default:
             name += f"_{tag}"
     folder = work / name
     if (folder / "sequence.json").is_file():
         return folder
     cmd = [sys.executable, "-m", "d3human_addon.cli", "synth", str(folder), "--garment", garment,
-           "--frames", str(frames), "--resolution", str(resolution), "--motion", "turn",
+           "--frames", str(frames), "--resolution", str(resolution), "--motion", motion,
+           "--appearance", appearance,
            "--seed", str(seed), "--dynamics", dynamics, "--motion-noise", motion_noise,
            "--inputs", inputs, "--fps", str(fps), "--overwrite"]
     done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)

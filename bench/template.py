@@ -28,7 +28,7 @@ import torch  # noqa: E402
 
 from d3human_addon.core.eval.evaluate import evaluate  # noqa: E402
 from d3human_addon.core.recon.request import ReconstructRequest, make_job  # noqa: E402
-from sequences import GARMENTS, synth_turn  # noqa: E402  (bench/ is the script's folder)
+from sequences import GARMENTS, synth_sequence  # noqa: E402  (bench/ is the script's folder)
 
 
 
@@ -78,7 +78,7 @@ def main() -> None:
           "base body | loops | body closed |")
     print("|" + "---|" * 18)
     for garment in args.garments.split(","):
-        seq = synth_turn(work, garment, args.frames, args.resolution)
+        seq = synth_sequence(work, garment, args.frames, args.resolution)
         for profile, device in runs:
             out = work / f"result_{garment}_{profile}_{device}"
             row = reconstruct(seq, out, profile, device, overrides)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import io
 import sys
 
 from .core.errors import D3HumanError
@@ -54,6 +55,11 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    for stream in (sys.stdout, sys.stderr):
+        # A file name that is not valid UTF-8 prints escaped rather than raising
+        # UnicodeEncodeError after the command has done its work.
+        if isinstance(stream, io.TextIOWrapper):
+            stream.reconfigure(errors="backslashreplace")
     parser, modules = build_parser()
     args, extra = parser.parse_known_args(argv)
     if args.command is None:
@@ -68,7 +74,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(module.run(args) or 0)
     except D3HumanError as exc:
-        print(f"d3human {args.command}: error: {exc}", file=sys.stderr)
+        from .core.io.report import printable
+
+        print(f"d3human {args.command}: error: {printable(exc, keep_newlines=True)}",
+              file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print(f"d3human {args.command}: interrupted", file=sys.stderr)

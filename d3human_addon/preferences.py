@@ -92,6 +92,9 @@ class D3HUMAN_AP_preferences(bpy.types.AddonPreferences):
         row = box.row()
         row.operator("d3human.install_dependencies", icon='IMPORT')
         row.operator("d3human.check_environment", icon='INFO')
+        from .panels import draw_install_state
+
+        draw_install_state(box)
 
 
 CLASSES = (D3HUMAN_AP_preferences,)

@@ -12,6 +12,8 @@ import argparse
 import os
 import sys
 
+from ..core.io.report import printable
+
 HELP = "reconstruct every sequence of a manifest as Ray tasks (local or on a cluster)"
 
 
@@ -81,7 +83,7 @@ def _status_line(update) -> str:
 def _follow(updates, rows: dict, bar) -> None:
     """Consume the driver's updates into `rows` ({name: Row}), showing each on the way."""
     for update in updates:
-        bar.write(_status_line(update), file=sys.stderr)
+        bar.write(printable(_status_line(update)), file=sys.stderr)
         if update.row is not None:
             rows[update.entry.name] = update.row
             bar.update(1)
@@ -123,10 +125,10 @@ def run(args) -> int:
                                      "command again to resume") for e in entries]
     summary_path = os.path.join(args.out, "summary.csv")
     write_summary(summary_path, final)
-    print(format_table(final))
+    print(printable(format_table(final), keep_newlines=True))
     tally = counts(final)
     print(f"{tally['done']} done, {tally['failed']} failed, {tally['skipped']} skipped; "
-          f"summary: {summary_path}")
+          f"summary: {printable(summary_path)}")
     if interrupted:
         print("d3human batch: interrupted; run the same command to resume", file=sys.stderr)
         return 130

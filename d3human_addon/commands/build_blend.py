@@ -38,14 +38,16 @@ def run(args) -> int:
     cache_dir = out.parent / (out.stem + "_cache")
     cache_dir.mkdir(parents=True, exist_ok=True)
     build_scene(result, name=args.name, cache_dir=str(cache_dir),
-                texture_size=args.texture_size)
+                texture_size=args.texture_size, blend_path=str(out))
     with atomic_path(out) as tmp:
         bpy.ops.wm.save_as_mainfile(filepath=str(tmp), check_existing=False, copy=True)
         backup = Path(str(tmp) + "1")  # Blender backs up the (empty) temp file it replaced
         if backup.exists():
             os.unlink(backup)
-    print(f"wrote {out}")
+    from ..core.io.report import printable
+
+    print(f"wrote {printable(out)}")
     if args.preview:
         render_preview(str(Path(args.preview).resolve()))
-        print(f"wrote {args.preview}")
+        print(f"wrote {printable(args.preview)}")
     return 0

@@ -49,5 +49,7 @@ def run(args) -> int:
                             with_camera=False, texture_size=args.texture_size)
         with atomic_path(out) as tmp:
             export_reconstruction(reconstruction_parts(built.collection), fmt.name, str(tmp))
-    print(f"wrote {out}")
+    from ..core.io.report import printable
+
+    print(f"wrote {printable(out)}")
     return 0

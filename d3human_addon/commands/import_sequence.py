@@ -80,6 +80,7 @@ def guess_kind(src: Path, out: Path) -> str:
 def run(args) -> int:
     from ..core.errors import InputError
     from ..core.io import importers as imp
+    from ..core.io.report import printable
     from ..core.io.sequence import validate
 
     src, out = Path(args.src), Path(args.out)
@@ -125,14 +126,14 @@ def run(args) -> int:
         written = imp.import_motion(out, src, **common)
 
     report = validate(out)
-    print(f"imported {kind} from {src} -> {written}")
+    print(f"imported {kind} from {printable(src)} -> {printable(written)}")
     if report.ok:
-        print(f"{out}: complete and valid ({report.frames} frames, "
+        print(f"{printable(out)}: complete and valid ({report.frames} frames, "
               f"{report.width}x{report.height})")
     else:
         missing = sorted({p.file for p in report.errors
                           if p.message == "folder missing" or p.message.startswith("file missing")})
-        print(f"{out}: {len(report.errors)} problem(s) left"
-              + (f", still missing: {', '.join(missing)}" if missing else "")
-              + f" (see `d3human validate {out}`)")
+        print(f"{printable(out)}: {len(report.errors)} problem(s) left"
+              + (f", still missing: {printable(', '.join(missing))}" if missing else "")
+              + f" (see `d3human validate {printable(out)}`)")
     return 0

@@ -35,6 +35,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(default ~/.cache/d3human)")
     parser.add_argument("--threads", type=int, default=0,
                         help="CPU threads for torch (0: torch's default)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="start over: remove RESULT's finished stages and checkpoints "
+                             "(only a folder d3human wrote) instead of resuming")
 
 
 def _progress_bar(enabled: bool):
@@ -84,7 +87,8 @@ def run(args) -> int:
         sequence=args.sequence, out=args.out, profile=args.profile, stages=args.stages,
         overrides=merge_overrides(args.set), device=args.device,
         body_model_path=args.body_model_path, perceptual_weights=args.perceptual_weights,
-        cache_dir=args.cache_dir, checkpoint_every=args.checkpoint_every))
+        cache_dir=args.cache_dir, checkpoint_every=args.checkpoint_every,
+        overwrite=args.overwrite))
     bar = _progress_bar(sys.stderr.isatty())
     job.start()
     try:
@@ -96,12 +100,14 @@ def run(args) -> int:
     finally:
         if bar is not None:
             bar.close()
+    from ..core.io.report import printable
+
     if job.error is not None:
         from ..core.errors import D3HumanError
         from ..core.tasks import Cancelled
 
         if isinstance(job.error, Cancelled):
-            print(f"d3human reconstruct: {job.error}; run the same command to resume",
+            print(f"d3human reconstruct: {printable(job.error)}; run the same command to resume",
                   file=sys.stderr)
             return 130
         if isinstance(job.error, D3HumanError):
@@ -111,5 +117,5 @@ def run(args) -> int:
         detail = "".join(traceback.format_exception(job.error))
         print(f"d3human reconstruct: internal error\n{detail}", file=sys.stderr)
         return 1
-    print(f"result: {args.out}")
+    print(f"result: {printable(args.out)}")
     return 0

@@ -9,7 +9,7 @@ import sys
 
 from ..core.errors import InputError
 from ..core.synth.inputs import INPUT_KINDS
-from ..core.synth.registry import DYNAMICS, GARMENTS
+from ..core.synth.registry import APPEARANCES, DYNAMICS, GARMENTS, MOTIONS
 
 HELP = "render a synthetic clothed-human sequence (Cycles, CPU) with exact ground truth"
 
@@ -23,9 +23,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frames", type=int, default=24, help="frame count (default 24)")
     parser.add_argument("--resolution", type=int, default=256,
                         help="square image size in pixels (default 256)")
-    parser.add_argument("--motion", default="turn", choices=("turn", "walk", "dance"),
-                        help="a 360-degree turn plus gentle (turn), walking (walk) or "
-                             "dancing (dance) limb motion, in place")
+    parser.add_argument("--motion", default="turn", choices=MOTIONS,
+                        help="a 360-degree turn plus gentle (turn), walking (walk), "
+                             "dancing (dance) limb motion, arm raises sideways and forwards "
+                             "above the shoulders (raise) or squats with the feet on the "
+                             "floor (squat), in place")
     parser.add_argument("--seed", type=int, default=0,
                         help="seeds phenotype, garment wrinkles, colours and pose noise")
     parser.add_argument("--phenotype", default=None, metavar="K=V,...",
@@ -58,6 +60,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "prepare, no normals, score with `eval --align` (prepared). The "
                              "exact labels go to ground_truth/masks/; masks and prepared need "
                              "MediaPipe and --resolution 128 or more (docs/prepare.md)")
+    parser.add_argument("--appearance", default="plain", choices=APPEARANCES,
+                        help="plain: each garment's own pattern, one sun, a grey world "
+                             "(default); varied: pattern kinds (stripes, checker, noise, "
+                             "dots) and scales, skin tone, sun direction, strength and "
+                             "colour, world grey and a patterned backdrop, all drawn from "
+                             "the seed (docs/synth.md)")
     parser.add_argument("--samples", type=int, default=16, help="Cycles samples per pixel")
     parser.add_argument("--threads", type=int, default=2, help="CPU threads for Cycles")
     parser.add_argument("--fov", type=float, default=45.0, help="vertical field of view, degrees")
@@ -87,7 +95,7 @@ def parse_phenotype(text: str | None, seed: int) -> tuple[float, ...] | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..core.io.atomic import atomic_dir
+    from ..core.io.atomic import atomic_dir, check_replaceable
     from ..core.synth.dynamics import simulate
     from ..core.synth.inputs import check_ready, replace_inputs
     from ..core.synth.sequence import SynthConfig, prepare, write_sequence
@@ -97,11 +105,12 @@ def run(args: argparse.Namespace) -> int:
                          threads=args.threads, fov_deg=args.fov,
                          phenotype=parse_phenotype(args.phenotype, args.seed),
                          noise_scale=args.noise_scale, dynamics=args.dynamics,
-                         motion_noise=args.motion_noise,
-                         inputs=args.inputs)
+                         motion_noise=args.motion_noise, inputs=args.inputs,
+                         appearance=args.appearance)
     config.check()
     if os.path.exists(args.out) and not args.overwrite:
         raise InputError(f"{args.out} already exists (use --overwrite to replace it)")
+    check_replaceable(args.out)  # before the slow part: --overwrite replaces only our folders
     try:
         from ..scene.render_synth import render_sequence
         from ..scene.simulate_synth import simulate_cloth

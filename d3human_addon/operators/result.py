@@ -139,12 +139,12 @@ class D3HUMAN_OT_swap_garment(_NeedsReconstruction):
 
         from ..core.body.garment_swap import swap_between_results
         from ..core.io.result import load_result
-        from ..scene.build import RESULT_PATH, add_swapped_garment
+        from ..scene.build import add_swapped_garment, result_path
 
         parts = active_reconstruction(context)
         collection = parts["armature"].users_collection[0]
         source = load_result(bpy.path.abspath(self.source))
-        target = load_result(collection[RESULT_PATH])
+        target = load_result(result_path(collection))
         swapped = swap_between_results(source, target)
         name = f"{collection.name}_garment_from_{os.path.basename(os.path.normpath(self.source))}"
         obj = add_swapped_garment(collection, swapped, target, name)
@@ -175,11 +175,11 @@ class D3HUMAN_OT_apply_motion(_NeedsReconstruction):
     def run(self, context):
         from ..core.io.result import load_result
         from ..preferences import get_preferences
-        from ..scene.build import RESULT_PATH
+        from ..scene.build import result_path
         from ..scene.motion import apply_motion
 
         parts = active_reconstruction(context)
-        result = load_result(parts["armature"].users_collection[0][RESULT_PATH])
+        result = load_result(result_path(parts["armature"].users_collection[0]))
         prefs = get_preferences()
         model = prefs.body_model_path(result.body_model) if prefs else ""
         frames = apply_motion(parts, result, bpy.path.abspath(self.filepath),

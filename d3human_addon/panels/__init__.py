@@ -7,14 +7,37 @@ from .. import dependencies
 CATEGORY = "Reconstruct"
 
 
+def draw_install_state(layout) -> None:
+    """The running installation (progress, Cancel), or how the last one ended: on failure
+    pip's last lines and where its full log is."""
+    state = dependencies.INSTALL
+    if state.running:
+        factor = state.step / state.total if state.total else 0.0
+        layout.progress(factor=factor, type='BAR', text=state.message or "installing")
+        layout.operator("d3human.cancel_install_dependencies", icon='CANCEL')
+        return
+    if state.error:
+        col = layout.column(align=True)
+        col.label(text=state.error, icon='ERROR')
+        for line in state.log_tail:
+            col.label(text=line)
+        if state.log_path:
+            col.label(text="Full log: " + state.log_path)
+    elif state.message:
+        layout.label(text=state.message, icon='INFO')
+
+
 def draw_dependency_notice(layout) -> bool:
-    """Draw the install prompt when dependencies are missing; True if they are."""
+    """Draw the install prompt (and the installation's state) when dependencies are
+    missing; True if they are."""
     missing = dependencies.missing_modules()
     if not missing:
         return False
     box = layout.box()
     box.label(text="Python packages missing: " + ", ".join(missing), icon='ERROR')
-    box.operator("d3human.install_dependencies", icon='IMPORT')
+    if not dependencies.INSTALL.running:
+        box.operator("d3human.install_dependencies", icon='IMPORT')
+    draw_install_state(box)
     return True
 
 

@@ -19,7 +19,47 @@ BODY_COLOR = (0.85, 0.64, 0.5, 1.0)
 
 
 ROLE = "d3human_role"  # custom property telling operators what an object is
-RESULT_PATH = "d3human_result"  # custom property of the collection: its result folder
+# Custom properties of the collection naming its result folder: absolute, and relative to
+# the .blend ('//...') where the file has a place; `result_path` tries the relative one
+# first, so a project folder moved as a whole and a .blend saved elsewhere both keep it.
+RESULT_PATH = "d3human_result"
+RESULT_RELATIVE = "d3human_result_relative"
+
+
+def record_result_path(collection, folder: str, blend_path: str | None = None) -> None:
+    """Store the result folder on the collection, relative to `blend_path` (default: the
+    open .blend, if saved) as well as absolute."""
+    folder = os.path.abspath(folder)
+    collection[RESULT_PATH] = folder
+    blend_path = blend_path or bpy.data.filepath
+    if RESULT_RELATIVE in collection:
+        del collection[RESULT_RELATIVE]
+    if blend_path:
+        try:
+            collection[RESULT_RELATIVE] = "//" + os.path.relpath(
+                folder, os.path.dirname(os.path.abspath(blend_path))).replace(os.sep, "/")
+        except ValueError:  # another drive (Windows): the absolute path only
+            pass
+
+
+def result_path(collection) -> str:
+    """The result folder of a collection made by `build_scene`, absolute; InputError naming
+    what was tried when none of the stored paths holds a result.json."""
+    from ..core.errors import InputError
+
+    tried = []
+    for key in (RESULT_RELATIVE, RESULT_PATH):
+        if key in collection:
+            path = os.path.abspath(bpy.path.abspath(collection[key]))
+            if os.path.isfile(os.path.join(path, "result.json")):
+                return path
+            tried.append(path)
+    if not tried:
+        raise InputError(f"collection {collection.name!r} names no result folder; build it "
+                         "again with Build Scene")
+    raise InputError(f"collection {collection.name!r}: its result folder is gone (no "
+                     f"result.json in {' or '.join(tried)}); move it back or build the scene "
+                     "again from where it is now")
 
 
 def reconstruction_parts(collection) -> dict:
@@ -118,10 +158,12 @@ def _materials(result, name: str, cache_dir: str, texture_size: int):
 
 
 def build_scene(result, name: str = "reconstruction", cache_dir: str | None = None,
-                with_camera: bool = True, texture_size: int = 1024) -> BuiltScene:
+                with_camera: bool = True, texture_size: int = 1024,
+                blend_path: str | None = None) -> BuiltScene:
     """Objects for a `core.io.result.ResultFolder`. PC2 detail caches and baked textures
     go to `cache_dir` (default: the result folder). Frame k of the sequence is Blender
-    frame k. `texture_size` 0 skips texture baking."""
+    frame k. `texture_size` 0 skips texture baking. `blend_path`: where the .blend will
+    be saved (default: the open one), for the collection's relative result path."""
     scene = bpy.context.scene
     cache_dir = cache_dir or str(result.path)
     body_material, cloth_material, body_uvs, cloth_uvs = _materials(
@@ -136,7 +178,7 @@ def build_scene(result, name: str = "reconstruction", cache_dir: str | None = No
                            body_material, cache_dir, body_uvs)
     built = BuiltScene(collection, rig, body)
     rig[ROLE], body[ROLE] = "armature", "body"
-    collection[RESULT_PATH] = str(result.path)
+    record_result_path(collection, str(result.path), blend_path)
     for k, piece in enumerate(garment_components(result.cloth_faces)):
         used, local = np.unique(result.cloth_faces[piece], return_inverse=True)
         detail = None if result.cloth_detail is None else result.cloth_detail[:, used]

@@ -98,6 +98,60 @@ def _channel(channels: dict, *suffixes: str) -> np.ndarray:
     raise KeyError(f"render lacks a channel ending in {suffixes}; has {sorted(channels)}")
 
 
+def _pattern(nodes, links, spec, vector):
+    """The colour socket of spec's two-colour pattern ("checker" | "stripes" | "noise" |
+    "dots") sampled at the `vector` socket."""
+    if spec.kind == "checker":
+        tex = nodes.new("ShaderNodeTexChecker")
+        links.new(vector, tex.inputs["Vector"])
+        tex.inputs["Color1"].default_value = (*spec.color_a, 1.0)
+        tex.inputs["Color2"].default_value = (*spec.color_b, 1.0)
+        tex.inputs["Scale"].default_value = spec.scale
+        return tex.outputs["Color"]
+    if spec.kind == "stripes":
+        # Crisp bands across the body: fract(z * scale) > 0.5 picks one of two colours.
+        sep = nodes.new("ShaderNodeSeparateXYZ")
+        links.new(vector, sep.inputs["Vector"])
+        mul = nodes.new("ShaderNodeMath")
+        mul.operation = "MULTIPLY"
+        mul.inputs[1].default_value = spec.scale
+        links.new(sep.outputs["Z"], mul.inputs[0])
+        frac = nodes.new("ShaderNodeMath")
+        frac.operation = "FRACT"
+        links.new(mul.outputs[0], frac.inputs[0])
+        factor = nodes.new("ShaderNodeMath")
+        factor.operation = "GREATER_THAN"
+        factor.inputs[1].default_value = 0.5
+        links.new(frac.outputs[0], factor.inputs[0])
+    elif spec.kind == "noise":
+        # A mottled print: fractal noise pushed towards the two colours.
+        tex = nodes.new("ShaderNodeTexNoise")
+        links.new(vector, tex.inputs["Vector"])
+        tex.inputs["Scale"].default_value = spec.scale
+        tex.inputs["Detail"].default_value = 4.0
+        factor = nodes.new("ShaderNodeMapRange")
+        factor.inputs["From Min"].default_value = 0.35
+        factor.inputs["From Max"].default_value = 0.65
+        links.new(tex.outputs["Fac"], factor.inputs["Value"])
+    elif spec.kind == "dots":
+        tex = nodes.new("ShaderNodeTexVoronoi")
+        links.new(vector, tex.inputs["Vector"])
+        tex.inputs["Scale"].default_value = spec.scale
+        tex.inputs["Randomness"].default_value = 0.6
+        factor = nodes.new("ShaderNodeMath")
+        factor.operation = "LESS_THAN"
+        factor.inputs[1].default_value = 0.3
+        links.new(tex.outputs["Distance"], factor.inputs[0])
+    else:
+        raise ValueError(f"unknown pattern {spec.kind!r}")
+    mix = nodes.new("ShaderNodeMix")
+    mix.data_type = "RGBA"
+    links.new(factor.outputs[0], mix.inputs["Factor"])
+    mix.inputs["A"].default_value = (*spec.color_a, 1.0)
+    mix.inputs["B"].default_value = (*spec.color_b, 1.0)
+    return mix.outputs["Result"]
+
+
 def _material(spec, name: str):
     """A Principled BSDF, plain or with a procedural pattern on the 'pattern' attribute."""
     mat = bpy.data.materials.new(name)
@@ -112,35 +166,37 @@ def _material(spec, name: str):
     attr = nodes.new("ShaderNodeAttribute")
     attr.attribute_type = "GEOMETRY"
     attr.attribute_name = "pattern"
-    if spec.kind == "checker":
-        tex = nodes.new("ShaderNodeTexChecker")
-        links.new(attr.outputs["Vector"], tex.inputs["Vector"])
-        tex.inputs["Color1"].default_value = (*spec.color_a, 1.0)
-        tex.inputs["Color2"].default_value = (*spec.color_b, 1.0)
-        tex.inputs["Scale"].default_value = spec.scale
-        links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
-        return mat
-    # Stripes across the body: fract(z * scale) > 0.5 picks one of two colours (crisp bands).
-    sep = nodes.new("ShaderNodeSeparateXYZ")
-    links.new(attr.outputs["Vector"], sep.inputs["Vector"])
-    mul = nodes.new("ShaderNodeMath")
-    mul.operation = "MULTIPLY"
-    mul.inputs[1].default_value = spec.scale
-    links.new(sep.outputs["Z"], mul.inputs[0])
-    frac = nodes.new("ShaderNodeMath")
-    frac.operation = "FRACT"
-    links.new(mul.outputs[0], frac.inputs[0])
-    step = nodes.new("ShaderNodeMath")
-    step.operation = "GREATER_THAN"
-    step.inputs[1].default_value = 0.5
-    links.new(frac.outputs[0], step.inputs[0])
-    mix = nodes.new("ShaderNodeMix")
-    mix.data_type = "RGBA"
-    links.new(step.outputs[0], mix.inputs["Factor"])
-    mix.inputs["A"].default_value = (*spec.color_a, 1.0)
-    mix.inputs["B"].default_value = (*spec.color_b, 1.0)
-    links.new(mix.outputs["Result"], bsdf.inputs["Base Color"])
+    links.new(_pattern(nodes, links, spec, attr.outputs["Vector"]), bsdf.inputs["Base Color"])
     return mat
+
+
+def _world(spec):
+    """The plain background, which lights the scene; camera rays see spec.backdrop's
+    pattern (in window coordinates) instead where there is one."""
+    world = bpy.data.worlds.new("World")
+    if world.node_tree is None:
+        world.use_nodes = True
+    nodes, links = world.node_tree.nodes, world.node_tree.links
+    ambient = nodes["Background"]
+    ambient.inputs["Color"].default_value = (*spec.background, 1.0)
+    if spec.backdrop is None:
+        return world
+    coords = nodes.new("ShaderNodeTexCoord")
+    # Window coordinates are (x, y, 0); turned so that stripes (across z) run diagonally.
+    turn = nodes.new("ShaderNodeMapping")
+    turn.inputs["Rotation"].default_value = (np.radians(90.0), np.radians(30.0), 0.0)
+    links.new(coords.outputs["Window"], turn.inputs["Vector"])
+    seen = nodes.new("ShaderNodeBackground")
+    links.new(_pattern(nodes, links, spec.backdrop, turn.outputs["Vector"]),
+              seen.inputs["Color"])
+    path = nodes.new("ShaderNodeLightPath")
+    mix = nodes.new("ShaderNodeMixShader")
+    links.new(path.outputs["Is Camera Ray"], mix.inputs["Fac"])
+    links.new(ambient.outputs["Background"], mix.inputs[1])
+    links.new(seen.outputs["Background"], mix.inputs[2])
+    output = next(n for n in nodes if n.type == "OUTPUT_WORLD")
+    links.new(mix.outputs["Shader"], output.inputs["Surface"])
+    return world
 
 
 def _build_scene(spec):
@@ -161,18 +217,15 @@ def _build_scene(spec):
     scene_camera.camera_object("SynthCamera", [spec.blender_camera], collection)
 
     sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN"))
-    sun.data.energy = 3.0
+    sun.data.energy = float(spec.light_energy)
+    sun.data.color = tuple(spec.light_color)
     sun.data.angle = np.radians(5.0)
-    # From the camera's side, above and to the left: R_c2w maps camera axes to world.
+    # The sun's -Z travels along light_direction, given in camera axes: R_c2w maps them.
     c2w = np.linalg.inv(spec.world_to_camera)[:3, :3]
-    direction = c2w @ np.array([0.4, 0.6, 1.0])          # down-right, away from the camera
+    direction = c2w @ np.asarray(spec.light_direction, np.float64)
     sun.rotation_euler = Vector(direction.tolist()).to_track_quat("-Z", "Y").to_euler()
     collection.objects.link(sun)
-    world = bpy.data.worlds.new("World")
-    if world.node_tree is None:
-        world.use_nodes = True
-    world.node_tree.nodes["Background"].inputs["Color"].default_value = (*spec.background, 1.0)
-    scene.world = world
+    scene.world = _world(spec)
 
     scene.render.engine = "CYCLES"
     cycles = scene.cycles

@@ -29,6 +29,12 @@ from .task import TaskOptions, run_sequence
 INSTALL_HINT = "pip install 'd3human[batch]'"
 SYSTEM_RETRIES = 3          # Ray's own re-runs of a task whose worker process died
 CANCEL_GRACE_S = 60.0       # how long cancelled tasks get to write their checkpoints
+# A local instance listens on loopback only: Ray has no authentication, and whoever reaches
+# its ports can run code as this user. With node IP 127.0.0.1 the GCS, raylet, object
+# manager, workers, runtime-env and dashboard agents all bind 127.0.0.1 (Ray 2.40 keys each
+# bind address on it); the dashboard, with its job-submission API, is not started at all.
+LOCAL_ONLY = {"_node_ip_address": "127.0.0.1", "include_dashboard": False,
+              "dashboard_host": "127.0.0.1"}
 
 
 class RayMissingError(D3HumanError):
@@ -88,8 +94,9 @@ def import_ray():
 def connect(ray, address: str | None = None, local_cpus: int | None = None) -> bool:
     """Join `address` ("auto", "ray://host:port", "host:port"), or start a Ray instance on
     this machine when it is None and RAY_ADDRESS is unset (`ray job submit` sets it for its
-    entrypoint, so a submitted batch joins its cluster). Reuses a connection this process
-    already has.
+    entrypoint, so a submitted batch joins its cluster). A local instance listens on
+    127.0.0.1 only (`LOCAL_ONLY`); how a cluster listens is the cluster's own choice (see
+    docs/batch.md). Reuses a connection this process already has.
 
     Returns:
         True when this call connected (the caller shuts Ray down when it is done).
@@ -99,7 +106,7 @@ def connect(ray, address: str | None = None, local_cpus: int | None = None) -> b
     common = {"log_to_driver": False, "configure_logging": False}
     address = address or os.environ.get("RAY_ADDRESS") or None
     if address is None:
-        ray.init(address="local", num_cpus=local_cpus, include_dashboard=False, **common)
+        ray.init(address="local", num_cpus=local_cpus, **LOCAL_ONLY, **common)
     else:
         try:
             ray.init(address=address, **common)

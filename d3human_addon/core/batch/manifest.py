@@ -107,6 +107,10 @@ def read_manifest(path: str | os.PathLike, profile: str = "quick",
         item = _parse_line(text, where)
         folder = (base / os.path.expanduser(item["path"].strip())).resolve()
         name = folder.name
+        if not name:  # "/" (or a path that resolves to it) would make RESULTS_DIR the result
+            raise InputError(f"{where}: {item['path'].strip()!r} is the filesystem root, "
+                             "which has no folder name; results go to RESULTS_DIR/<folder "
+                             "name>/, so list the sequence folder itself")
         if name in seen:
             raise InputError(f"{where}: folder name '{name}' is already used on line "
                              f"{seen[name]}; results go to RESULTS_DIR/<folder name>/, so "

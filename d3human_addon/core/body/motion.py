@@ -15,6 +15,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..io.atomic import save_npz
+from ..io.npz import read_npz
 
 BODY_MODELS = ("anny", "smpl", "smplx")
 STRING_KEYS = ("body_model", "gender", "bone_labels")
@@ -96,20 +97,15 @@ def load_motion(path: str | os.PathLike) -> dict[str, np.ndarray]:
     Returns:
         dict key -> array: strings as numpy unicode arrays, numbers as float32.
     Raises:
-        InputError naming the file when it is missing, not an npz, holds pickled objects,
-        or does not match DESIGN.md §3.
+        InputError naming the file when it is missing, not an npz (or a damaged, oversized
+        one: see `core.io.npz.read_npz`), holds pickled objects, or does not match DESIGN.md §3.
     """
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            motion = {key: npz[key] for key in npz.files}
-    except FileNotFoundError:
-        raise InputError(f"{path}: motion file not found") from None
-    except ValueError as exc:  # object arrays refused by allow_pickle=False, or bad zip
-        raise InputError(f"{path}: not a plain-array npz ({exc})") from None
-    except (OSError, EOFError) as exc:
-        raise InputError(f"{path}: cannot read motion file ({exc})") from None
+    motion = read_npz(path, what="motion file")
     validate_motion(motion, str(path))
+    for key, value in motion.items():  # keys validate_motion does not know are kept too
+        if key not in STRING_KEYS and value.dtype.kind not in "biuf":
+            raise InputError(f"{path}: {key!r} must be a numeric array, got {value.dtype}")
     return {k: (v if k in STRING_KEYS else v.astype(np.float32)) for k, v in motion.items()}
 
 

@@ -120,16 +120,45 @@ class _Refused(pickle.UnpicklingError):
     pass
 
 
-def _convert(obj, path: Path):
-    """Replace stand-ins by numpy arrays / scipy.sparse matrices, recursively."""
-    if isinstance(obj, dict):
-        return {k: _convert(v, path) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_convert(v, path) for v in obj]
-    if isinstance(obj, tuple):
-        return tuple(_convert(v, path) for v in obj)
-    if not isinstance(obj, _Stand_in):
+# Model pickles are a dict of arrays a few levels deep; deeper nesting is refused rather than
+# recursed into.
+MAX_DEPTH = 32
+
+
+def _convert(obj, path: Path, memo: dict | None = None, active: set | None = None,
+             depth: int = 0):
+    """Replace stand-ins by numpy arrays / scipy.sparse matrices, recursively.
+
+    Each container is converted once (`memo`, so shared ones cost nothing more); one that
+    contains itself (`active`: the containers being converted) or nesting beyond
+    `MAX_DEPTH` is an InputError.
+    """
+    memo = {} if memo is None else memo
+    active = set() if active is None else active
+    if not isinstance(obj, (dict, list, tuple, _Stand_in)):
         return obj
+    if id(obj) in memo:
+        return memo[id(obj)]
+    if id(obj) in active:
+        raise InputError(f"{path}: the pickle holds a container that contains itself")
+    if depth >= MAX_DEPTH:
+        raise InputError(f"{path}: the pickle nests containers more than {MAX_DEPTH} deep")
+    active.add(id(obj))
+    inner = lambda v: _convert(v, path, memo, active, depth + 1)  # noqa: E731
+    if isinstance(obj, dict):
+        out = {k: inner(v) for k, v in obj.items()}
+    elif isinstance(obj, list):
+        out = [inner(v) for v in obj]
+    elif isinstance(obj, tuple):
+        out = tuple(inner(v) for v in obj)
+    else:
+        out = _from_stand_in(obj, path)
+    active.discard(id(obj))
+    memo[id(obj)] = out
+    return out
+
+
+def _from_stand_in(obj: _Stand_in, path: Path):
     state = getattr(obj, "state", None)
     if not isinstance(state, dict):
         raise InputError(f"{path}: a {obj.kind} object in the pickle has no usable state")
@@ -137,7 +166,10 @@ def _convert(obj, path: Path):
         if "x" not in state:
             raise InputError(f"{path}: a chumpy object holds no array ('x'); only plain "
                              "chumpy arrays are supported, convert the model to .npz")
-        return np.asarray(state["x"])
+        try:
+            return np.asarray(state["x"])
+        except (ValueError, TypeError, RecursionError, MemoryError) as exc:
+            raise InputError(f"{path}: a chumpy object's 'x' is not an array ({exc})") from None
     return _rebuild_sparse(obj.fmt, state, path)
 
 
@@ -154,8 +186,10 @@ def _rebuild_sparse(fmt: str, state: dict, path: Path):
             return sp.coo_matrix((data, (row, col)), shape=shape)
         indices, indptr = np.asarray(state["indices"]), np.asarray(state["indptr"])
         cls = sp.csc_matrix if fmt == "csc" else sp.csr_matrix
-        return cls((data, indices, indptr), shape=shape)
-    except (KeyError, TypeError, ValueError) as exc:
+        matrix = cls((data, indices, indptr), shape=shape)
+        matrix.check_format(full_check=True)  # indices in range: densifying trusts them
+        return matrix
+    except (KeyError, TypeError, ValueError, IndexError, OverflowError) as exc:
         raise InputError(f"{path}: malformed scipy.sparse {fmt} matrix ({exc})") from None
 
 
@@ -182,7 +216,7 @@ def safe_load_pickle(path: str | os.PathLike):
                          "a numpy, scipy.sparse or chumpy array (the file may be malicious; "
                          "convert trusted models to .npz)") from None
     except (pickle.UnpicklingError, EOFError, AttributeError, ValueError, TypeError,
-            IndexError, KeyError, MemoryError) as exc:
+            IndexError, KeyError, MemoryError, RecursionError, OverflowError) as exc:
         raise InputError(f"{path}: not a readable model pickle ({type(exc).__name__}: {exc})"
                          ) from None
     return _convert(obj, path)

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from ..errors import InputError
+from ..io.npz import MAX_NPZ_BYTES, read_npz
 from .model import BodyModel, BodyOutput
 from .motion import validate_motion
 from .rotations import axis_angle_to_matrix, invert_rigid, rigid
@@ -60,36 +61,53 @@ def read_model_file(path: Path) -> dict[str, np.ndarray]:
         raw = safe_load_pickle(path)
         if not isinstance(raw, dict):
             raise InputError(f"{path}: expected a dict of arrays, got {type(raw).__name__}")
-        get = raw.get
-        keys = set(raw)
     else:
-        try:
-            npz = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as exc:
-            raise InputError(f"{path}: not a readable .npz model file ({exc})") from None
-        keys = set(npz.files)
-
-        def get(key, default=None):
-            try:
-                return npz[key] if key in keys else default
-            except ValueError:
-                raise InputError(f"{path}: key {key!r} holds pickled objects") from None
-    missing = [k for k in _REQUIRED if k not in keys]
+        raw = read_npz(path, what="model file")
+    missing = [k for k in _REQUIRED if k not in raw]
     if missing:
         raise InputError(f"{path}: missing model keys {missing} (an SMPL/SMPL-X file has "
                          f"{list(_REQUIRED)})")
     out = {}
     for key in _REQUIRED + ("hands_meanl", "hands_meanr"):
-        value = get(key)
+        value = raw.get(key)
         if value is None:
             continue
-        if hasattr(value, "toarray"):
-            value = value.toarray()
-        value = np.asarray(value)
-        if value.dtype.kind not in "fiub":
-            raise InputError(f"{path}: {key!r} must be numeric, got {value.dtype}")
-        out[key] = value
+        out[key] = _plain_array(value, key, path)
     return out
+
+
+def _plain_array(value, key: str, path: Path) -> np.ndarray:
+    """A numeric array from what a model file holds (scipy.sparse densified, size capped)."""
+    if hasattr(value, "toarray"):
+        dense_bytes = math.prod(value.shape) * value.dtype.itemsize
+        if dense_bytes > MAX_NPZ_BYTES:
+            raise InputError(f"{path}: {key!r} is a {value.shape} sparse matrix, too large "
+                             "to densify")
+        value = value.toarray()
+    try:
+        value = np.asarray(value)
+    except (ValueError, TypeError, MemoryError) as exc:  # ragged or odd nested lists
+        raise InputError(f"{path}: {key!r} is not an array ({exc})") from None
+    if value.dtype.kind not in "fiub":
+        raise InputError(f"{path}: {key!r} must be numeric, got {value.dtype}")
+    if value.dtype.kind == "f" and not np.all(np.isfinite(value)):
+        raise InputError(f"{path}: {key!r} contains NaN or infinite values")
+    return value
+
+
+def _float32(data: dict[str, np.ndarray], key: str, src: str) -> np.ndarray:
+    with np.errstate(over="ignore"):
+        array = data[key].astype(np.float32)
+    if not np.all(np.isfinite(array)):  # finite float64 beyond float32's range
+        raise InputError(f"{src}: {key!r} has values too large for float32")
+    return array
+
+
+def _indices(data: dict[str, np.ndarray], key: str, src: str) -> np.ndarray:
+    array = data[key]
+    if array.dtype.kind == "f" and np.abs(array).max(initial=0) >= 2.0 ** 62:
+        raise InputError(f"{src}: {key!r} must hold indices, got values beyond int64")
+    return array.astype(np.int64)
 
 
 class SMPLBody(BodyModel):
@@ -118,16 +136,17 @@ class SMPLBody(BodyModel):
         self.device = torch.device(device)
         data = read_model_file(self.path)
         src = str(self.path)
-        v_template = data["v_template"].astype(np.float32)
+        v_template = _float32(data, "v_template", src)
         n_verts = v_template.shape[0] if v_template.ndim == 2 else -1
         if v_template.shape != (n_verts, 3):
             raise InputError(f"{src}: 'v_template' must be (V, 3), got {v_template.shape}")
-        kintree = data["kintree_table"].astype(np.int64)
-        if kintree.ndim != 2 or kintree.shape[0] != 2:
-            raise InputError(f"{src}: 'kintree_table' must be (2, J), got {kintree.shape}")
+        kintree = _indices(data, "kintree_table", src)
+        if kintree.ndim != 2 or kintree.shape[0] != 2 or kintree.shape[1] == 0:
+            raise InputError(f"{src}: 'kintree_table' must be (2, J) with J >= 1, got "
+                             f"{kintree.shape}")
         n_joints = kintree.shape[1]
         self.parents = self._parents(kintree, src).to(self.device)
-        shapedirs = data["shapedirs"].astype(np.float32)
+        shapedirs = _float32(data, "shapedirs", src)
         if shapedirs.ndim != 3 or shapedirs.shape[:2] != (n_verts, 3):
             raise InputError(f"{src}: 'shapedirs' must be (V={n_verts}, 3, S), got {shapedirs.shape}")
         total = shapedirs.shape[2]
@@ -138,20 +157,22 @@ class SMPLBody(BodyModel):
         shape_space = total - n_expr_total
         n_betas = shape_space if num_betas is None else min(int(num_betas), shape_space)
         n_expr = n_expr_total if num_expression is None else min(int(num_expression), n_expr_total)
-        posedirs = data["posedirs"].astype(np.float32)
+        posedirs = _float32(data, "posedirs", src)
         if posedirs.ndim != 3 or posedirs.shape[:2] != (n_verts, 3) or \
                 posedirs.shape[2] != 9 * (n_joints - 1):
             raise InputError(f"{src}: 'posedirs' must be (V={n_verts}, 3, {9 * (n_joints - 1)}), "
                              f"got {posedirs.shape}")
-        regressor = data["J_regressor"].astype(np.float32)
-        weights = data["weights"].astype(np.float32)
-        faces = data["f"].astype(np.int64)
+        regressor = _float32(data, "J_regressor", src)
+        weights = _float32(data, "weights", src)
+        faces = _indices(data, "f", src)
         for key, arr, want in (("J_regressor", regressor, (n_joints, n_verts)),
                                ("weights", weights, (n_verts, n_joints))):
             if arr.shape != want:
                 raise InputError(f"{src}: {key!r} must be {want}, got {arr.shape}")
-        if faces.ndim != 2 or faces.shape[1] != 3 or faces.min() < 0 or faces.max() >= n_verts:
-            raise InputError(f"{src}: 'f' must be (F, 3) indices below {n_verts}")
+        if faces.ndim != 2 or faces.shape[1] != 3 or faces.shape[0] == 0:
+            raise InputError(f"{src}: 'f' must be (F, 3) with F >= 1, got {faces.shape}")
+        if faces.min() < 0 or faces.max() >= n_verts:
+            raise InputError(f"{src}: 'f' must hold vertex indices in [0, {n_verts})")
 
         t = lambda a: torch.as_tensor(a, device=self.device)  # noqa: E731
         self.v_template = t(v_template)
@@ -165,8 +186,12 @@ class SMPLBody(BodyModel):
         self.bone_names = list(names) if names else [f"joint_{i:02d}" for i in range(n_joints)]
         self.hands_mean = None
         if kind == "smplx" and not flat_hand_mean and "hands_meanl" in data:
-            self.hands_mean = t(np.concatenate([data["hands_meanl"], data["hands_meanr"]]
-                                               ).astype(np.float32).reshape(30, 3))
+            hands = [_float32(data, k, src).reshape(-1) for k in ("hands_meanl", "hands_meanr")
+                     if k in data]
+            if [h.size for h in hands] != [45, 45]:
+                raise InputError(f"{src}: 'hands_meanl' and 'hands_meanr' must hold 45 values "
+                                 "each (15 joints, axis-angle)")
+            self.hands_mean = t(np.concatenate(hands).reshape(30, 3))
         self.leg_spread = math.radians(float(leg_spread_deg))
         self.to_world = SMPL_TO_WORLD.to(self.device) if z_up else torch.eye(3, device=self.device)
 

@@ -17,6 +17,7 @@ Metric groups, each {"cloth", "body", "all"} (see chamfer.py for the definitions
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -30,30 +31,59 @@ from .chamfer import DEFAULT_SAMPLES, ChamferResult, Surface, chamfer
 PARTS = ("cloth", "body", "all")
 GT_FRAMES_DIR = os.path.join("ground_truth", "frames")
 COVER_RADIUS_M = 0.05
+# Far more samples than any score needs (the default is 100k); more only exhausts memory.
+MAX_SAMPLES = 10_000_000
+
+
+# At most 18 digits: int() refuses very long digit strings, and no sequence is that long.
+_SINGLE = re.compile(r"[0-9]{1,18}")
+_RANGE = re.compile(r"([0-9]{1,18})\s*-\s*([0-9]{1,18})")
+_SLICE = re.compile(r"(-?[0-9]{1,18})?\s*:\s*(-?[0-9]{1,18})?(?:\s*:\s*(-?[0-9]{1,18})?)?")
+FRAMES_HELP = "expected e.g. '0,3,5', '2-7' (inclusive) or '0:24:4' (slice)"
 
 
 def parse_frames(text: str | None, available: list[int]) -> list[int]:
-    """Frame selection: None = all; "0,3,5", "2-7" (inclusive), "0:24:4" (python slice)."""
+    """Frame selection: None = all; "0,3,5", "2-7" (inclusive), "0:24:4" (python slice).
+
+    A range or slice selects the available frames it covers (a range reaching past the
+    ground truth is cut to it); a single frame must be available.
+    Args:
+        available: the frame indices that have ground truth, ascending.
+    Raises:
+        InputError: malformed text, step 0, a missing single frame or an empty selection.
+    """
     if text is None or text.strip() == "":
         return list(available)
-    chosen: list[int] = []
-    try:
-        for part in text.split(","):
-            part = part.strip()
-            if ":" in part:
-                pieces = [int(p) if p else None for p in part.split(":")]
-                chosen.extend(available[slice(*pieces)])
-            elif "-" in part[1:]:
-                lo, hi = part.split("-", 1)
-                chosen.extend(range(int(lo), int(hi) + 1))
-            else:
-                chosen.append(int(part))
-    except ValueError:
-        raise InputError(f"--frames {text!r}: expected e.g. '0,3,5', '2-7' or '0:24:4'") from None
-    missing = sorted(set(chosen) - set(available))
+    have = set(available)
+    chosen: set[int] = set()
+    missing: list[int] = []
+    for part in (p.strip() for p in text.split(",")):
+        if _SINGLE.fullmatch(part):
+            index = int(part)
+            (chosen.add if index in have else missing.append)(index)
+        elif match := _RANGE.fullmatch(part):
+            lo, hi = int(match.group(1)), int(match.group(2))
+            if lo > hi:
+                raise InputError(f"--frames {text!r}: range {part!r} runs backwards")
+            chosen.update(i for i in available if lo <= i <= hi)
+        elif match := _SLICE.fullmatch(part):
+            start, stop, step = (None if g is None else int(g) for g in match.groups())
+            if step == 0:
+                raise InputError(f"--frames {text!r}: slice step must not be 0")
+            chosen.update(available[slice(start, stop, step)])
+        else:
+            raise InputError(f"--frames {text!r}: {FRAMES_HELP}")
     if missing:
-        raise InputError(f"--frames {text!r}: no ground truth for frame(s) {missing[:10]}")
-    return sorted(set(chosen))
+        raise InputError(f"--frames {text!r}: no ground truth for frame(s) {missing[:10]}"
+                         f"{' ...' if len(missing) > 10 else ''}")
+    if not chosen:
+        raise InputError(f"--frames {text!r}: selects none of the frames with ground truth "
+                         f"({_span(available)})")
+    return sorted(chosen)
+
+
+def _span(frames: list[int]) -> str:
+    return f"{frames[0]}..{frames[-1]}" if len(frames) > 1 else str(frames[0])
 
 
 def _group(results: dict[str, ChamferResult]) -> dict[str, dict[str, float]]:
@@ -105,8 +135,8 @@ def evaluate(result: str | os.PathLike, seq: str | os.PathLike, align: bool = Fa
     if missing:
         raise InputError(f"{result / FRAMES_DIR}: missing cloth/body meshes for frame(s) "
                          f"{missing[:10]}{' ...' if len(missing) > 10 else ''}")
-    if samples < 1:
-        raise InputError(f"--samples must be positive, got {samples}")
+    if not 1 <= samples <= MAX_SAMPLES:
+        raise InputError(f"--samples must be between 1 and {MAX_SAMPLES}, got {samples}")
 
     posed_baseline = _baseline_bodies(seq, selected) if baseline else None
     transform = Similarity.identity()

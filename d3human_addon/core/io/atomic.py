@@ -1,7 +1,12 @@
 """Write files and folders so that a crash never leaves them half-written.
 
 Every writer goes to a temporary sibling first and is renamed into place, so a reader
-sees either the old complete file or the new complete one.
+sees either the old complete file or the new complete one. What lands in place has the
+permissions any other file would get (0666 / 0777 less the umask), not the private 0600 /
+0700 of a temporary file.
+
+`atomic_dir` replaces an existing folder only when d3human wrote it (see `check_replaceable`),
+so `--overwrite` pointed at the wrong folder refuses instead of deleting someone's work.
 """
 
 from __future__ import annotations
@@ -15,6 +20,43 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import InputError
+
+# The records by which a folder is known to be d3human's: file name -> its "format" value.
+OWN_RECORDS = {"sequence.json": "d3human-sequence", "result.json": "d3human-result",
+               "synth.json": "d3human-synth"}
+# Frame folders of a sequence, replaced one at a time by the importers (layout.FRAME_FOLDERS;
+# repeated here so that this module stays free of OpenCV).
+SEQUENCE_PARTS = ("images", "masks", "normals")
+_RECORD_BYTES = 16 * 1024 * 1024
+
+
+def _umask_at_import() -> int:
+    # Setting the umask to read it is process-wide: done once, while the module is imported.
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+_IMPORT_UMASK = _umask_at_import()
+
+
+def current_umask() -> int:
+    """The process umask, read without changing it where the system allows (Linux /proc);
+    elsewhere the umask when this module was imported."""
+    try:
+        with open("/proc/self/status", encoding="ascii", errors="replace") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    return _IMPORT_UMASK
+
+
+def _give_default_mode(path: str | os.PathLike, folder: bool) -> None:
+    os.chmod(path, (0o777 if folder else 0o666) & ~current_umask())
+
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike):
@@ -26,6 +68,7 @@ def atomic_path(path: str | os.PathLike):
     os.close(fd)
     try:
         yield Path(tmp)
+        _give_default_mode(tmp, folder=False)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
@@ -46,21 +89,73 @@ def save_npz(path: str | os.PathLike, **arrays: np.ndarray) -> None:
         np.savez(fh, **arrays)
 
 
+def _has_own_record(folder: Path) -> bool:
+    for name, fmt in OWN_RECORDS.items():
+        record = folder / name
+        try:
+            if not record.is_file() or record.stat().st_size > _RECORD_BYTES:
+                continue
+            obj = json.loads(record.read_bytes())
+        except (OSError, ValueError):
+            continue
+        if isinstance(obj, dict) and obj.get("format") == fmt:
+            return True
+    return False
+
+
+def written_by_d3human(folder: str | os.PathLike) -> bool:
+    """Whether `folder` is one d3human wrote: it holds a sequence.json, result.json or
+    synth.json of ours (by its "format"), or it is a frame folder (images/, masks/,
+    normals/) of such a sequence."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return False
+    if _has_own_record(folder):
+        return True
+    return folder.name in SEQUENCE_PARTS and _has_own_record(folder.parent)
+
+
+def check_replaceable(path: str | os.PathLike) -> None:
+    """Refuse to replace `path` unless it is missing, an empty folder, or d3human's.
+
+    Raises:
+        InputError: `path` is a file, or a folder with contents d3human did not write.
+    """
+    path = Path(path)
+    if not os.path.lexists(path):
+        return
+    if not path.is_dir():
+        raise InputError(f"{path}: exists and is not a folder; not replacing it")
+    if not any(path.iterdir()) or written_by_d3human(path):
+        return
+    raise InputError(f"{path}: not replaced, because d3human did not write this folder (it holds "
+                     f"no sequence.json, result.json or synth.json of d3human's); choose a new "
+                     f"or empty folder")
+
+
 @contextlib.contextmanager
 def atomic_dir(path: str | os.PathLike, overwrite: bool = False):
     """Yield a temporary folder beside `path`; move it onto `path` when the block succeeds.
 
     On failure the temporary folder is removed and an existing `path` is untouched.
-    With `overwrite`, an existing `path` is replaced only after the new one is complete.
+    With `overwrite`, an existing `path` is replaced only after the new one is complete, and
+    only when `check_replaceable` allows it (checked before the block runs).
+
+    Raises:
+        FileExistsError: `path` exists and `overwrite` is false.
+        InputError: `overwrite` is given but `path` is not d3human's to replace.
     """
     path = Path(path)
-    if path.exists() and not overwrite:
-        raise FileExistsError(f"{path} already exists")
+    if os.path.lexists(path):
+        if not overwrite:
+            raise FileExistsError(f"{path} already exists")
+        check_replaceable(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
     try:
+        _give_default_mode(tmp, folder=True)
         yield tmp
-        if path.exists():
+        if os.path.lexists(path):
             old = Path(tempfile.mkdtemp(prefix=f".{path.name}.old.", dir=path.parent))
             os.replace(path, old / path.name)
             os.replace(tmp, path)

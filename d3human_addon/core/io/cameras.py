@@ -116,16 +116,51 @@ def check_rigid(T: np.ndarray, name: str = "world_to_camera") -> list[str]:
     return problems
 
 
-def _parse_entry(entry, fallback: dict, where: str) -> tuple[np.ndarray, np.ndarray]:
+def _parse_entry(entry, fallback: dict, where: str) -> tuple[np.ndarray | None,
+                                                             np.ndarray | None, list[str]]:
+    """K and world_to_camera of one entry (None where missing or malformed), and every
+    problem found: a bad K does not hide a bad world_to_camera."""
     if not isinstance(entry, dict):
-        raise InputError(f"{where} must be an object with K and world_to_camera")
-    K = entry.get("K", fallback.get("K"))
-    T = entry.get("world_to_camera", fallback.get("world_to_camera"))
-    if K is None:
-        raise InputError(f"{where} has no K")
-    if T is None:
-        raise InputError(f"{where} has no world_to_camera")
-    return as_matrix(K, (3, 3), f"{where}.K"), as_matrix(T, (4, 4), f"{where}.world_to_camera")
+        return None, None, [f"{where} must be an object with K and world_to_camera"]
+    matrices, problems = [], []
+    for key, shape in (("K", (3, 3)), ("world_to_camera", (4, 4))):
+        value = entry.get(key, fallback.get(key))
+        matrix = None
+        if value is None:
+            problems.append(f"{where} has no {key}")
+        else:
+            try:
+                matrix = as_matrix(value, shape, f"{where}.{key}")
+            except InputError as exc:
+                problems.append(str(exc))
+        matrices.append(matrix)
+    return matrices[0], matrices[1], problems
+
+
+def camera_entries(obj) -> tuple[list[np.ndarray | None], list[np.ndarray | None], bool,
+                                 list[str]]:
+    """Every entry of a camera.json structure, parsed without stopping at the first problem.
+
+    Returns:
+        K: per entry (3, 3) float64 or None where it did not parse; world_to_camera: the
+        same with (4, 4); static: bool (a single top-level camera); problems: each message
+        names its entry ("frames[3].K has shape ...").
+    """
+    if not isinstance(obj, dict):
+        return [], [], True, ["camera.json must hold a JSON object"]
+    if "frames" not in obj:
+        K, T, problems = _parse_entry(obj, {}, "camera")
+        return [K], [T], True, problems
+    frames = obj["frames"]
+    if not isinstance(frames, list) or not frames:
+        return [], [], False, ["camera.json 'frames' must be a non-empty list"]
+    Ks, Ts, problems = [], [], []
+    for i, entry in enumerate(frames):
+        K, T, found = _parse_entry(entry, obj, f"frames[{i}]")
+        Ks.append(K)
+        Ts.append(T)
+        problems += found
+    return Ks, Ts, False, problems
 
 
 def parse_camera_json(obj) -> tuple[np.ndarray, np.ndarray, bool]:
@@ -136,18 +171,14 @@ def parse_camera_json(obj) -> tuple[np.ndarray, np.ndarray, bool]:
     Returns:
         K: (F, 3, 3) float64, world_to_camera: (F, 4, 4) float64, static: bool (F == 1).
     Raises:
-        InputError: the structure is wrong (message names the entry).
+        InputError: the structure is wrong (message names the first bad entry and counts
+            the others).
     """
-    if not isinstance(obj, dict):
-        raise InputError("camera.json must hold a JSON object")
-    if "frames" in obj:
-        frames = obj["frames"]
-        if not isinstance(frames, list) or not frames:
-            raise InputError("camera.json 'frames' must be a non-empty list")
-        parsed = [_parse_entry(e, obj, f"frames[{i}]") for i, e in enumerate(frames)]
-        return (np.stack([p[0] for p in parsed]), np.stack([p[1] for p in parsed]), False)
-    K, T = _parse_entry(obj, {}, "camera")
-    return K[None], T[None], True
+    Ks, Ts, static, problems = camera_entries(obj)
+    if problems:
+        more = f" (and {len(problems) - 1} more problem(s))" if len(problems) > 1 else ""
+        raise InputError(problems[0] + more)
+    return np.stack(Ks), np.stack(Ts), static
 
 
 def camera_json(K: np.ndarray, world_to_camera: np.ndarray) -> dict:

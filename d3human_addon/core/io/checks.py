@@ -14,7 +14,7 @@ import numpy as np
 
 from ..errors import InputError
 from . import layout as L
-from .cameras import check_intrinsics, check_rigid, parse_camera_json
+from .cameras import camera_entries, check_intrinsics, check_rigid
 from .motion import check_motion
 from .pixels import decode_normals
 from .report import ValidationReport
@@ -25,6 +25,8 @@ from .report import ValidationReport
 # blended along the silhouette by resizing).
 NORMAL_UNIT_TOLERANCE = 0.1
 NORMAL_BAD_FRACTION = 0.05
+# camera.json with many bad entries: list this many of its problems, then count the rest.
+MAX_CAMERA_PROBLEMS = 50
 
 
 def _reason(exc: Exception, path: Path) -> str:
@@ -70,8 +72,12 @@ def check_sequence_json(report: ValidationReport, root: Path) -> dict:
 
 
 def _check_numbering(report: ValidationReport, root: Path, folder: str,
-                     required: bool) -> dict[int, Path] | None:
-    """Frame files of one folder; reports a missing folder, strays, gaps and count."""
+                     required: bool) -> dict[int, Path | None] | None:
+    """Frame files of one folder; reports a missing folder, strays, gaps and count.
+
+    Returns frame index -> path; None for an entry named like a frame that is not a
+    regular file (reported here, and never opened).
+    """
     path = root / folder
     if not path.exists():
         if required:
@@ -81,12 +87,18 @@ def _check_numbering(report: ValidationReport, root: Path, folder: str,
         report.error(folder, "must be a folder")
         return None
     try:
-        frames, strays = L.list_frames(path)
+        listing = L.list_frames(path)
     except OSError as exc:
         report.error(folder + "/", f"cannot list ({exc.strerror or exc})")
         return None
-    for stray in strays:
+    for stray in listing.strays:
         report.warning(f"{folder}/{stray.name}", "ignored: not a frame file (NNNNNN.png)")
+    frames: dict[int, Path | None] = dict(listing.frames)
+    for index, entry in listing.irregular.items():
+        report.error(f"{folder}/{entry.name}",
+                     f"is {L.non_regular_kind(entry) or 'not a regular file'}, not an "
+                     "image file; frames must be regular files")
+        frames[index] = None
     if not frames:
         report.error(folder + "/", "holds no frame files (000000.png, 000001.png, ...)")
         return frames
@@ -205,19 +217,25 @@ def _check_normals(report: ValidationReport, name: str, path: Path,
 def _check_camera(report: ValidationReport, root: Path) -> None:
     name = L.CAMERA_JSON
     try:
-        K, T, static = parse_camera_json(L.read_json(root / name, "camera file"))
+        obj = L.read_json(root / name, "camera file")
     except InputError as exc:
         report.error(name, _reason(exc, root / name))
         return
-    if not static and report.frames is not None and len(K) != report.frames:
-        report.error(name, f"has {len(K)} cameras in 'frames' but the sequence has "
+    Ks, Ts, static, problems = camera_entries(obj)
+    if not static and Ks and report.frames is not None and len(Ks) != report.frames:
+        problems.insert(0, f"has {len(Ks)} cameras in 'frames' but the sequence has "
                            f"{report.frames} frames")
-    for index in range(len(K)):
+    for index, (K, T) in enumerate(zip(Ks, Ts)):
         where = "" if static else f"frames[{index}]: "
-        for problem in check_intrinsics(K[index], report.width, report.height):
-            report.error(name, where + problem)
-        for problem in check_rigid(T[index]):
-            report.error(name, where + problem)
+        if K is not None:
+            problems += [where + p for p in check_intrinsics(K, report.width, report.height)]
+        if T is not None:
+            problems += [where + p for p in check_rigid(T)]
+    for problem in problems[:MAX_CAMERA_PROBLEMS]:
+        report.error(name, problem)
+    if len(problems) > MAX_CAMERA_PROBLEMS:
+        report.error(name, f"... and {len(problems) - MAX_CAMERA_PROBLEMS} more problem(s) "
+                           "like these")
 
 
 def _check_motion(report: ValidationReport, root: Path) -> None:
@@ -267,11 +285,12 @@ def validate(path: str | os.PathLike) -> ValidationReport:
         report.frames = len(listings[L.IMAGES])
         for folder in (L.MASKS, L.NORMALS):
             _check_count(report, folder, listings[folder], report.frames, "images/")
-    if (report.width is None or report.height is None) and listings[L.IMAGES]:
+    readable = {i: p for i, p in (listings[L.IMAGES] or {}).items() if p is not None}
+    if (report.width is None or report.height is None) and readable:
         try:  # measure against the first image when sequence.json gives no size
-            first = L.read_image(listings[L.IMAGES][min(listings[L.IMAGES])])
+            first = L.read_image(readable[min(readable)])
             report.height, report.width = first.shape[:2]
-            report.size_source = f"{L.IMAGES}/{L.frame_name(min(listings[L.IMAGES]))} is"
+            report.size_source = f"{L.IMAGES}/{L.frame_name(min(readable))} is"
         except InputError:
             pass
 
@@ -279,12 +298,13 @@ def validate(path: str | os.PathLike) -> ValidationReport:
     for index in indices:
         person = None
         frame = L.frame_name(index)
-        if listings[L.IMAGES] and index in listings[L.IMAGES]:
-            _check_image(report, f"{L.IMAGES}/{frame}", listings[L.IMAGES][index])
-        if listings[L.MASKS] and index in listings[L.MASKS]:
-            person = _check_mask(report, f"{L.MASKS}/{frame}", listings[L.MASKS][index])
-        if listings[L.NORMALS] and index in listings[L.NORMALS]:
-            _check_normals(report, f"{L.NORMALS}/{frame}", listings[L.NORMALS][index], person)
+        paths = {folder: (frames or {}).get(index) for folder, frames in listings.items()}
+        if paths[L.IMAGES] is not None:
+            _check_image(report, f"{L.IMAGES}/{frame}", paths[L.IMAGES])
+        if paths[L.MASKS] is not None:
+            person = _check_mask(report, f"{L.MASKS}/{frame}", paths[L.MASKS])
+        if paths[L.NORMALS] is not None:
+            _check_normals(report, f"{L.NORMALS}/{frame}", paths[L.NORMALS], person)
     _check_camera(report, root)
     _check_motion(report, root)
     return report

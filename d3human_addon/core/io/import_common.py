@@ -40,8 +40,10 @@ class FrameRange:
         """'START:STOP[:STEP]' with any part optional ('0:100:2', ':50', '::3')."""
         if text is None or text == "":
             return None
-        match = re.fullmatch(r"\s*(\d*)\s*(?::\s*(\d*)\s*(?::\s*(\d*)\s*)?)?", text)
-        if not match:
+        # At most 18 digits: int() refuses very long digit strings.
+        digits = r"\s*([0-9]{0,18})\s*"
+        match = re.fullmatch(digits + f"(?::{digits}(?::{digits})?)?", text)
+        if not match or (":" not in text and not match.group(1)):
             raise InputError(f"frame range {text!r} must look like START:STOP:STEP "
                              "(for example 0:100:2)")
         start, stop, step = (int(g) if g else None for g in match.groups())

@@ -80,14 +80,21 @@ def import_video(src: str | os.PathLike, out: str | os.PathLike, *,
     Returns the sequence folder. Raises InputError; on failure nothing is written.
     """
     src = Path(src)
-    if not src.is_file():
-        raise InputError(f"{src}: video file not found")
+    kind = L.non_regular_kind(src)
+    if kind:  # a FIFO or device would block the decoder
+        raise InputError(f"{src}: video file not found" if kind == "missing"
+                         else f"{src}: video is {kind}, not a regular file")
     frames = frames or FrameRange()
     capture = cv2.VideoCapture(str(src))
     try:
         if not capture.isOpened():
             raise InputError(f"{src}: OpenCV cannot open this video "
                              f"(supported: {', '.join(VIDEO_SUFFIXES)} with common codecs)")
+        width, height = (int(v) if np.isfinite(v) else 0 for v in (
+            capture.get(cv2.CAP_PROP_FRAME_WIDTH), capture.get(cv2.CAP_PROP_FRAME_HEIGHT)))
+        if width * height > L.MAX_PIXELS:
+            raise InputError(f"{src}: video frames of {width}x{height} pixels, more than the "
+                             f"{L.MAX_PIXELS >> 20} MP accepted")
         src_fps = capture.get(cv2.CAP_PROP_FPS)
         src_fps = src_fps if np.isfinite(src_fps) and 0 < src_fps < 1000 else DEFAULT_FPS
         ok, first = capture.read()

@@ -9,13 +9,16 @@ from __future__ import annotations
 import json
 import os
 import re
-import zipfile
+import stat
+from typing import NamedTuple
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from ..errors import InputError
+from .image_header import HeaderError, image_header
+from .npz import read_npz
 
 FORMAT = "d3human-sequence"
 VERSION = 1
@@ -44,7 +47,9 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 MAX_JSON_BYTES = 64 * 1024 * 1024
 # Refuse to decode frames above this (a 16-byte PNG header can ask for gigabytes).
 MAX_PIXELS = 8192 * 8192
-_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+# Image files larger than this are refused unread (an uncompressed 16-bit RGBA frame at
+# MAX_PIXELS is 512 MB).
+MAX_IMAGE_BYTES = 1 << 30
 
 
 def frame_name(index: int) -> str:
@@ -52,24 +57,59 @@ def frame_name(index: int) -> str:
     return f"{index:0{FRAME_DIGITS}d}.png"
 
 
-def list_frames(folder: Path) -> tuple[dict[int, Path], list[Path]]:
-    """Split a frame folder into numbered frames and stray entries.
+class FrameListing(NamedTuple):
+    """A frame folder split by `list_frames`."""
 
-    Returns:
-        frames: frame index -> path, for entries named exactly `NNNNNN.png`.
-        strays: every other entry (hidden files excluded), sorted.
-    """
-    frames: dict[int, Path] = {}
-    strays: list[Path] = []
-    for entry in sorted(folder.iterdir()):
+    frames: dict[int, Path]  # frame index -> path, regular files named exactly NNNNNN.png
+    strays: list[Path]  # every other entry (hidden ones excluded), sorted
+    irregular: dict[int, Path]  # named like a frame but not a regular file (never opened)
+
+
+def non_regular_kind(path: Path) -> str | None:
+    """None for a regular file (or a link to one), else what `path` is, for a message."""
+    try:
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        return "a broken symbolic link" if os.path.islink(path) else "missing"
+    except OSError as exc:
+        return f"unreadable ({exc.strerror or exc})"
+    if stat.S_ISREG(mode):
+        return None
+    if stat.S_ISDIR(mode):
+        return "a folder"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO (named pipe)"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    return "not a regular file"
+
+
+def list_frames(folder: Path) -> FrameListing:
+    """Split a frame folder into numbered frames and stray entries (nothing is opened)."""
+    listing = FrameListing({}, [], {})
+    with os.scandir(folder) as entries:
+        found = sorted(entries, key=lambda e: e.name)
+    for entry in found:
         if entry.name.startswith("."):
             continue
+        path = Path(entry.path)
         match = _FRAME_RE.match(entry.name)
-        if match:
-            frames[int(match.group(1))] = entry
+        if not match:
+            listing.strays.append(path)
+        elif _is_regular(entry):
+            listing.frames[int(match.group(1))] = path
         else:
-            strays.append(entry)
-    return frames, strays
+            listing.irregular[int(match.group(1))] = path
+    return listing
+
+
+def _is_regular(entry: os.DirEntry) -> bool:
+    try:
+        return entry.is_file()  # follows a symbolic link, as opening would
+    except OSError:
+        return False
 
 
 def _natural_key(path: Path):
@@ -87,7 +127,11 @@ def list_source_images(folder: Path, what: str = "images") -> list[Path]:
     if not folder.is_dir():
         raise InputError(f"{folder}: {what} folder not found")
     files = [p for p in folder.iterdir()
-             if p.is_file() and not p.name.startswith(".") and p.suffix.lower() in IMAGE_SUFFIXES]
+             if not p.name.startswith(".") and p.suffix.lower() in IMAGE_SUFFIXES]
+    for path in files:
+        kind = non_regular_kind(path)
+        if kind:
+            raise InputError(f"{path}: is {kind}, not an image file")
     if not files:
         raise InputError(f"{folder}: no image files ({', '.join(IMAGE_SUFFIXES)}) in {what} folder")
     return sorted(files, key=_natural_key)
@@ -108,62 +152,66 @@ def resolve_inside(root: str | os.PathLike, relative: str) -> Path:
     return candidate
 
 
+def read_regular_file(path: Path, what: str, limit: int, count: int | None = None) -> bytes:
+    """The bytes of a regular file (the first `count` of them when given).
+
+    FIFOs, devices, sockets and folders are refused without being opened for reading: a
+    FIFO named like a frame would block forever.
+    Raises:
+        InputError: missing, not a regular file, larger than `limit` bytes, or unreadable.
+    """
+    path = Path(path)
+    kind = non_regular_kind(path)
+    if kind == "missing":
+        raise InputError(f"{path}: {what} not found")
+    if kind == "a folder":
+        raise InputError(f"{path}: expected a {what}, found a folder")
+    if kind and kind.startswith("unreadable"):
+        raise InputError(f"{path}: cannot read {what} {kind[len('unreadable '):]}")
+    if kind:
+        raise InputError(f"{path}: {what} is {kind}, not a regular file")
+    try:
+        # O_NONBLOCK: should the path be swapped for a FIFO after the check, open returns.
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_BINARY", 0))
+    except FileNotFoundError:
+        raise InputError(f"{path}: {what} not found") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read {what} ({exc.strerror or exc})") from None
+    with open(fd, "rb") as fh:
+        info = os.fstat(fh.fileno())
+        if not stat.S_ISREG(info.st_mode):
+            raise InputError(f"{path}: {what} is not a regular file")
+        if info.st_size > limit:
+            raise InputError(f"{path}: {what} is larger than {limit >> 20} MB")
+        try:
+            data = fh.read(limit + 1 if count is None else count)
+        except OSError as exc:
+            raise InputError(f"{path}: cannot read {what} ({exc.strerror or exc})") from None
+    if len(data) > limit:
+        raise InputError(f"{path}: {what} is larger than {limit >> 20} MB")
+    return data
+
+
 def read_json(path: Path, what: str = "JSON file"):
     """Parse a small JSON file. Raises InputError on a missing, huge or malformed file."""
     path = Path(path)
+    raw = read_regular_file(path, what, MAX_JSON_BYTES)
     try:
-        if path.stat().st_size > MAX_JSON_BYTES:
-            raise InputError(f"{path}: {what} is larger than {MAX_JSON_BYTES >> 20} MB")
-        with open(path, "rb") as fh:
-            return json.loads(fh.read().decode("utf-8"))
-    except FileNotFoundError:
-        raise InputError(f"{path}: {what} not found") from None
-    except IsADirectoryError:
-        raise InputError(f"{path}: expected a {what}, found a folder") from None
+        return json.loads(raw.decode("utf-8"))
     except (ValueError, RecursionError) as exc:  # JSONDecodeError and UnicodeDecodeError
         raise InputError(f"{path}: not valid JSON ({exc})") from None
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read ({exc.strerror or exc})") from None
 
 
 def load_npz(path: Path) -> dict[str, np.ndarray]:
-    """Load every array of an .npz without pickle.
+    """Load every array of an .npz without pickle, bounded in size (`npz.read_npz`).
 
     Raises:
-        InputError: missing or corrupt archive, or one holding object (pickled) arrays.
+        InputError: missing, non-regular, corrupt or oversized archive, or one holding
+            object (pickled) arrays.
     """
     path = Path(path)
-    try:
-        with open(path, "rb") as fh:
-            magic = fh.read(4)
-    except FileNotFoundError:
-        raise InputError(f"{path}: file not found") from None
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    # Check the zip signature first: np.load would try to unpickle anything else.
-    if magic not in (b"PK\x03\x04", b"PK\x05\x06"):
-        what = "a single .npy array" if magic.startswith(b"\x93NUM") else "not a zip archive"
-        raise InputError(f"{path}: not a readable .npz archive ({what})")
-    try:
-        data = np.load(path, allow_pickle=False)
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile, KeyError, RuntimeError) as exc:
-        raise InputError(f"{path}: not a readable .npz archive ({exc})") from None
-    if not isinstance(data, np.lib.npyio.NpzFile):
-        raise InputError(f"{path}: not a readable .npz archive")
-    arrays: dict[str, np.ndarray] = {}
-    with data:
-        for key in data.files:
-            try:
-                arrays[key] = data[key]
-            except ValueError as exc:
-                if "allow_pickle" in str(exc):
-                    raise InputError(f"{path}: array {key!r} holds Python objects; only "
-                                     "plain numeric and string arrays are accepted "
-                                     "(pickled data is refused for safety)") from None
-                raise InputError(f"{path}: array {key!r} is unreadable ({exc})") from None
-            except (OSError, EOFError, zipfile.BadZipFile, KeyError, RuntimeError) as exc:
-                raise InputError(f"{path}: array {key!r} is unreadable ({exc})") from None
-    return arrays
+    read_regular_file(path, "file", 1 << 62, count=4)  # its missing/FIFO/device messages
+    return read_npz(path)
 
 
 def read_image(path: Path, what: str = "image") -> np.ndarray:
@@ -172,22 +220,25 @@ def read_image(path: Path, what: str = "image") -> np.ndarray:
     Returns:
         (H, W) or (H, W, C) uint8/uint16 array; colour channels in OpenCV's BGR(A) order.
     Raises:
-        InputError: the file is missing, is a folder, or does not decode.
+        InputError: the file is missing or not a regular file, its real format (read from
+            its first bytes, whatever its name) is not one of image_header.ACCEPTED, its
+            header declares more than MAX_PIXELS, or it does not decode.
     """
     path = Path(path)
+    # Bytes + imdecode instead of cv2.imread: works with non-ASCII paths on Windows, and
+    # the header is checked before any decoder sees the file.
+    data = read_regular_file(path, what, MAX_IMAGE_BYTES)
     try:
-        # np.fromfile + imdecode instead of cv2.imread: works with non-ASCII paths on Windows.
-        data = np.fromfile(path, dtype=np.uint8)
-    except FileNotFoundError:
-        raise InputError(f"{path}: {what} not found") from None
-    except (IsADirectoryError, PermissionError, OSError) as exc:
-        raise InputError(f"{path}: cannot read {what} ({exc.strerror or exc})") from None
-    if data[:8].tobytes() == _PNG_SIGNATURE and data[12:16].tobytes() == b"IHDR":
-        width, height = (int.from_bytes(data[i:i + 4].tobytes(), "big") for i in (16, 20))
-        if width * height > MAX_PIXELS:
-            raise InputError(f"{path}: {what} claims {width}x{height} pixels, more than the "
-                             f"{MAX_PIXELS >> 20} MP accepted")
-    image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+        header = image_header(data)
+    except HeaderError as exc:
+        raise InputError(f"{path}: {what} does not decode: {exc}") from None
+    if header.buffer_pixels > MAX_PIXELS:
+        tiles = (f" in tiles of {header.buffer_pixels} pixels"
+                 if header.buffer_pixels > header.width * header.height else "")
+        raise InputError(f"{path}: {what} ({header.format}) claims {header.width}x"
+                         f"{header.height} pixels{tiles}, more than the {MAX_PIXELS >> 20} MP "
+                         "accepted")
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if image is None:
         raise InputError(f"{path}: {what} does not decode (empty, truncated or not an image)")
     return image

@@ -11,6 +11,35 @@ ERROR = "error"
 WARNING = "warning"
 
 
+def printable(text: object, keep_newlines: bool = False) -> str:
+    """`text` safe to print on any terminal and to store in a UTF-8 string.
+
+    File names are bytes on POSIX: one that is not UTF-8 reaches Python with surrogate
+    escapes, which a strict UTF-8 stream (or Blender's string properties) cannot encode,
+    and one holding control characters would drive the terminal. Undecodable bytes are
+    shown as \\xNN and non-printable characters (controls, bidi overrides) as \\xNN,
+    \\uNNNN. `keep_newlines` keeps the lines of a multi-line message (a file name with a
+    newline then splits its line, but cannot reach the terminal's control sequences).
+    """
+    text = str(text)
+    if text.isprintable():
+        return text
+    out = []
+    for char in text:
+        code = ord(char)
+        if char.isprintable() or (keep_newlines and char == "\n"):
+            out.append(char)
+        elif 0xDC80 <= code <= 0xDCFF:  # an undecodable byte (surrogateescape)
+            out.append(f"\\x{code - 0xDC00:02x}")
+        elif code < 0x100:
+            out.append(f"\\x{code:02x}")
+        elif code < 0x10000:
+            out.append(f"\\u{code:04x}")
+        else:
+            out.append(f"\\U{code:08x}")
+    return "".join(out)
+
+
 @dataclass(frozen=True)
 class Problem:
     """One finding. `file` is relative to the sequence folder ("" for the folder itself)."""
@@ -20,7 +49,7 @@ class Problem:
     message: str
 
     def __str__(self) -> str:
-        return f"{self.severity}: {self.file or '.'}: {self.message}"
+        return printable(f"{self.severity}: {self.file or '.'}: {self.message}")
 
 
 @dataclass
@@ -72,7 +101,8 @@ class ValidationReport:
                              for p in self.problems]}
 
     def format_text(self) -> str:
-        """Human-readable report: a summary line, then one line per problem."""
+        """Human-readable report: a summary line, then one line per problem (file names
+        escaped by `printable`, so the text prints on any terminal)."""
         if self.frames is not None and self.width is not None:
             what = (f"{self.frames} frames, {self.width}x{self.height}, "
                     f"body model {self.body_model or '?'}"
@@ -80,7 +110,7 @@ class ValidationReport:
         else:
             what = "sequence description unreadable"
         status = "OK" if self.ok else "INVALID"
-        lines = [f"{self.path}: {status} ({what}); "
+        lines = [f"{printable(self.path)}: {status} ({what}); "
                  f"{len(self.errors)} error(s), {len(self.warnings)} warning(s)"]
         lines += [f"  {p}" for p in self.problems]
         return "\n".join(lines)
@@ -89,5 +119,5 @@ class ValidationReport:
         """Raise InputError listing every error, if there is any."""
         if not self.ok:
             listed = "\n".join(f"  {p}" for p in self.errors)
-            raise InputError(f"{self.path} is not a valid sequence folder "
+            raise InputError(f"{printable(self.path)} is not a valid sequence folder "
                              f"({len(self.errors)} error(s)):\n{listed}")

@@ -209,9 +209,27 @@ def _shape(path: Path, body_model: str) -> np.ndarray:
     return np.asarray(motion[key], np.float32)
 
 
-def load_result(path: str | os.PathLike) -> ResultFolder:
+def _open_sequence(path: Path, seq: Path):
+    """The sequence result.json names, validated as a sequence given on the command line is
+    (nothing is sized from its sequence.json before that)."""
+    from .sequence import load_sequence
+
+    try:
+        return load_sequence(seq)
+    except InputError as exc:
+        raise InputError(f"{path / RESULT_JSON}: its sequence {seq} is not usable: {exc}") \
+            from None
+
+
+def load_result(path: str | os.PathLike, with_sequence: bool = True) -> ResultFolder:
     """Read the result folder `path`; raises InputError naming the missing or malformed
-    file."""
+    file.
+
+    Args:
+        with_sequence: open (and validate) the sequence result.json names, for its cameras,
+            size, fps and media; False leaves them unset (a caller that has the sequence
+            validated already, such as stage 2).
+    """
     path = Path(path)
     info = read_info(path)
     config = info.get("config")
@@ -228,14 +246,12 @@ def load_result(path: str | os.PathLike) -> ResultFolder:
     skin = _skin(path, len(cloth_v), len(body_v))
     transforms = _bones(path, len(skin["bone_names"]))
     detail = load_npz(path / DETAIL_NPZ) if (path / DETAIL_NPZ).is_file() else {}
-    seq = sequence_of(path, info)
+    seq = sequence_of(path, info) if with_sequence else None
     K = w2c = media = None
     width = height = 0
     fps = 30.0
     if seq is not None:
-        from .sequence import load_sequence
-
-        sequence = load_sequence(seq, check=False)
+        sequence = _open_sequence(path, seq)
         K, w2c = sequence.cameras()
         width, height, fps = sequence.width, sequence.height, sequence.fps
         video = seq / "video.mp4"

@@ -9,6 +9,7 @@ Torch is imported only by `Frame.to_torch`, so this module stays light.
 
 from __future__ import annotations
 
+import hashlib
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,7 +24,8 @@ from .motion import scalar_string
 from .pixels import decode_normals, normalize_normals, to_rgb8
 from .report import Problem, ValidationReport
 
-__all__ = ["Frame", "Sequence", "load_sequence", "validate", "ValidationReport", "Problem"]
+__all__ = ["Frame", "Sequence", "load_sequence", "fingerprint", "validate", "ValidationReport",
+           "Problem"]
 
 
 @dataclass(frozen=True)
@@ -88,6 +90,10 @@ class Sequence:
         except (KeyError, TypeError, ValueError) as exc:
             raise InputError(f"{self.path / L.SEQUENCE_JSON}: bad or missing field ({exc}); "
                              "run `d3human validate`") from None
+        if self.frames <= 0 or self.width <= 0 or self.height <= 0:
+            raise InputError(f"{self.path / L.SEQUENCE_JSON}: 'frames', 'width' and 'height' "
+                             "must be positive; run `d3human validate`")
+        self._check_frame_count()
         self.has_normals = (self.path / L.NORMALS).is_dir()
         K, T, static = parse_camera_json(L.read_json(self.path / L.CAMERA_JSON, "camera file"))
         if static:
@@ -97,6 +103,18 @@ class Sequence:
                              f"{self.frames} frames")
         self._K, self._world_to_camera = K, T
         self._motion: dict[str, np.ndarray] | None = None
+
+    def _check_frame_count(self) -> None:
+        # Arrays are sized from 'frames' (the cameras of a static camera.json, the loaders'
+        # targets): a count the images do not back is refused before anything is allocated.
+        images = self.path / L.IMAGES
+        try:
+            present = len(L.list_frames(images).frames) if images.is_dir() else 0
+        except OSError as exc:
+            raise InputError(f"{images}: cannot list ({exc.strerror or exc})") from None
+        if present != self.frames:
+            raise InputError(f"{self.path / L.SEQUENCE_JSON}: 'frames' is {self.frames} but "
+                             f"{images} holds {present} frame files; run `d3human validate`")
 
     def __len__(self) -> int:
         return self.frames
@@ -194,3 +212,27 @@ def load_sequence(path: str | os.PathLike, check: bool = True) -> Sequence:
     if check:
         validate(path).raise_for_errors()
     return Sequence(path)
+
+
+def fingerprint(path: str | os.PathLike) -> str:
+    """A sha256 (hex) of what a reconstruction reads from the sequence folder `path`: the
+    bytes of sequence.json, camera.json and motion.npz, and the name and size of every frame
+    file in images/, masks/ and normals/ (their pixels are not read: re-imported frames differ
+    in size, and the importers record themselves in sequence.json)."""
+    root = Path(path)
+    digest = hashlib.sha256(b"d3human-sequence-fingerprint 1\n")
+    for name in (L.SEQUENCE_JSON, L.CAMERA_JSON, L.MOTION_NPZ):
+        digest.update(f"{name}\n".encode())
+        try:
+            with open(root / name, "rb") as fh:
+                for block in iter(lambda: fh.read(1 << 20), b""):
+                    digest.update(block)
+        except OSError:
+            digest.update(b"<unreadable>")
+        digest.update(b"\n")
+    for folder in L.FRAME_FOLDERS:
+        if not (root / folder).is_dir():
+            continue
+        for index, file in sorted(L.list_frames(root / folder).frames.items()):
+            digest.update(f"{folder}/{file.name} {file.stat().st_size}\n".encode())
+    return digest.hexdigest()

@@ -15,16 +15,19 @@ from __future__ import annotations
 
 import copy
 import os
+import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
 
-from ..errors import ConfigError
+from ..errors import ConfigError, InputError
+from ..io.atomic import written_by_d3human
 from ..io.result import BONES_NPZ, read_info
-from ..io.sequence import load_sequence
+from ..io.sequence import fingerprint, load_sequence
 from .detail.settings import load_detail_settings
-from .job import Job
+from .job import CHECKPOINT_NAME, DONE_NAME, Job
+from .records import RunIdentity
 from .shared.pose import add_missing_bones
 from .shared.targets import SequenceInput
 from .template.settings import load_settings
@@ -50,6 +53,8 @@ class ReconstructRequest:
         cache_dir: d3human's cache folder (tet grids go in its tetgrids/); None:
             `~/.cache/d3human`.
         checkpoint_every: optimizer steps between checkpoints (0: only on cancel).
+        overwrite: start over: an existing `out` that d3human wrote is removed first (its
+            finished stages and checkpoints with it); needs the template stage.
     """
 
     sequence: Path
@@ -62,6 +67,7 @@ class ReconstructRequest:
     perceptual_weights: Path | None = None
     cache_dir: Path | None = None
     checkpoint_every: int = 100
+    overwrite: bool = False
 
     def __post_init__(self):
         def path_or_none(value):
@@ -109,15 +115,21 @@ def make_job(request: ReconstructRequest) -> Job:
 
     The sequence is validated and opened once here and handed to both stages, which share
     its decoded frames. Running over a result folder whose stage 1 is done (stages
-    ("detail",), or a resumed run) reuses that stage's outputs.
+    ("detail",), or a resumed run) reuses that stage's outputs, but only when they were made
+    from this sequence (and, for a stage this run asks for, with these settings): see
+    `records.RunIdentity`.
 
     Raises:
         InputError: the sequence folder has errors, its body model needs a model file that
-            is missing, or stage 2 alone is asked for without a stage-1 result (before any
-            optimization).
+            is missing, stage 2 alone is asked for without a stage-1 result, or `out`
+            holds finished stages of another run (or, with `overwrite`, is not d3human's)
+            (before any optimization).
         ConfigError: unknown profile, setting, stage or device.
     """
     seq = load_sequence(request.sequence)
+    if request.overwrite and "template" not in request.stages:
+        raise ConfigError("--overwrite starts the result over from stage 1: add template to "
+                          "--stages")
     if "template" not in request.stages:
         read_info(request.out)  # stage 2 alone needs stage 1's result folder
     overrides = dict(request.overrides)
@@ -129,10 +141,18 @@ def make_job(request: ReconstructRequest) -> Job:
     settings = load_settings(request.profile, overrides)
     detail_settings = load_detail_settings(request.profile, detail_overrides)
     device = resolve_device(request.device)
+    identity = RunIdentity(seq.path, fingerprint(seq.path),
+                           {"template": settings.to_dict(), "detail": detail_settings.to_dict()})
+    if request.overwrite:
+        _check_removable(request.out)
+    else:
+        _check_finished_stages(request, identity)
     data = SequenceInput(seq, device, request.body_model_path)
     if seq.body_model != "anny":
         data.body()  # a missing or malformed SMPL file fails now, not in the worker
-    if (request.out / "stage_template.done").is_file() \
+    if request.overwrite:
+        _remove(request.out)  # only now: nothing above can fail any more
+    elif (request.out / DONE_NAME.format(stage="template")).is_file() \
             and not (request.out / BONES_NPZ).is_file():
         add_missing_bones(request.out, data.body())  # a stage 1 from before bones.npz
     factories = []
@@ -147,4 +167,40 @@ def make_job(request: ReconstructRequest) -> Job:
             factories.append((name, lambda: DetailStage(request.out, data, detail_settings,
                                                         request.perceptual_weights)))
     return Job(request.out, factories, checkpoint_every=request.checkpoint_every,
-               device=device)
+               device=device, identity=identity)
+
+
+def _check_finished_stages(request: ReconstructRequest, identity: RunIdentity) -> None:
+    """Refuse finished stages in `request.out` that another run made: a stage the request
+    asks for must match its sequence and settings; stage 1 under stage 2 alone, the sequence
+    (its settings need not be repeated)."""
+    for name in STAGES:
+        marker = request.out / DONE_NAME.format(stage=name)
+        if not marker.exists():
+            continue
+        if name in request.stages:
+            identity.check_finished(request.out, name, marker)
+        elif name == "template" and "detail" in request.stages:
+            identity.check_finished(request.out, name, marker, compare_settings=False)
+
+
+def _check_removable(out: Path) -> None:
+    """Refuse `--overwrite` of a folder d3human did not write: it must be missing, empty, or
+    hold a result.json of ours or a run's stage markers or checkpoints."""
+    if not os.path.lexists(out) or out.is_symlink():
+        return
+    if not out.is_dir():
+        raise InputError(f"{out}: exists and is not a folder; not replacing it")
+    names = [n.format(stage=s) for n in (DONE_NAME, CHECKPOINT_NAME) for s in STAGES]
+    if any(out.iterdir()) and not written_by_d3human(out) \
+            and not any((out / n).is_file() for n in names):
+        raise InputError(f"{out}: not replaced, because d3human did not write this folder (no "
+                         f"result.json, stage markers or checkpoints of d3human's); choose a "
+                         f"new or empty --out")
+
+
+def _remove(out: Path) -> None:
+    if out.is_symlink():
+        out.unlink()  # the link, not what it points to
+    elif out.is_dir():
+        shutil.rmtree(out)

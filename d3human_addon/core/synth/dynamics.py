@@ -197,7 +197,8 @@ def _subframe_tracks(data, subframes: int, vertices: np.ndarray):
     body = load_body_model("anny")
     phenotype = np.asarray(data.stats["phenotype"], np.float64)
     rotations, offset = build_rotations(data.bone_labels, n * subframes, data.config.motion,
-                                        GARMENTS[data.config.garment].leg_motion_scale)
+                                        GARMENTS[data.config.garment].leg_motion_scale,
+                                        np.asarray(data.stats["leg_joints_m"]))
     count = (n - 1) * subframes + 1
     with torch.no_grad():
         pose = _pose(body, rotations[:count], offset[:count], phenotype)

@@ -22,8 +22,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from ..errors import InputError
-
-MOTIONS = ("turn", "walk", "dance")
+from .registry import MOTIONS
 
 
 def rotation_matrix(axis: str, angle: np.ndarray) -> np.ndarray:
@@ -63,6 +62,9 @@ class MotionSpec:
     hip_sway_m: float         # side-to-side root translation, metres
     bob_m: float              # vertical root bob, metres
     cycles: float             # limb cycles over the sequence
+    arm_lift: float = 0.0     # forward raise (shoulder flexion), peak once per cycle
+    arm_side: float = 0.0     # sideways raise; with it, side and forward raises alternate
+    squat: float = 0.0        # hip flexion at the bottom of a squat, once per cycle
 
 
 SPECS = {
@@ -75,6 +77,14 @@ SPECS = {
     "dance": MotionSpec(arm_swing=15, arm_raise=15, arm_raise_wave=15, elbow_bend=25,
                         leg_swing=10, knee_bend=20, torso_twist=12, hip_sway_m=0.03,
                         bob_m=0.02, cycles=4),
+    # Arms from hanging to above the shoulders, sideways and forwards in turn.
+    "raise": MotionSpec(arm_swing=0, arm_raise=0, arm_raise_wave=0, elbow_bend=10,
+                        leg_swing=4, knee_bend=4, torso_twist=6, hip_sway_m=0.0, bob_m=0.0,
+                        cycles=2, arm_lift=90, arm_side=100),
+    # Knees bend twice the hip flexion, the feet stay level, the pelvis drops accordingly.
+    "squat": MotionSpec(arm_swing=0, arm_raise=5, arm_raise_wave=0, elbow_bend=15,
+                        leg_swing=0, knee_bend=0, torso_twist=0, hip_sway_m=0.0, bob_m=0.0,
+                        cycles=2, arm_lift=40, squat=45),
 }
 
 # Bones a pose estimator recovers (and whose noise matters); fingers, toes and face stay exact.
@@ -86,8 +96,18 @@ MAJOR_BONES = (
 )
 
 
+LEG_BONES = ("upperleg01.L", "lowerleg01.L", "foot.L")  # hip, knee and ankle heads
+
+
+def leg_joints(bone_labels: list[str], joints: np.ndarray) -> np.ndarray:
+    """(3, 3) rest positions (metres) of the left hip, knee and ankle, from bone heads (J, 3)."""
+    index = {name: i for i, name in enumerate(bone_labels)}
+    return np.asarray([joints[index[b]] for b in LEG_BONES], np.float64)
+
+
 def build_rotations(bone_labels: list[str], frames: int, motion: str,
-                    leg_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+                    leg_scale: float = 1.0,
+                    legs: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Exact per-frame bone rotations and root displacement of a procedural motion.
 
     The rotations are what `AnnyBody.pose_from_rotations` composes onto the rest A-pose:
@@ -98,6 +118,9 @@ def build_rotations(bone_labels: list[str], frames: int, motion: str,
         frames: N >= 1.
         motion: one of MOTIONS.
         leg_scale: multiplies leg amplitudes (a skirt tolerates less leg motion).
+        legs: `leg_joints` of the body (hip, knee, ankle at rest); a squat lowers the
+            pelvis by as much as its bent leg raises the ankle, so the feet stay on the
+            floor. Needed by the motions with a squat.
     Returns:
         rotations (N, J, 3, 3) float64 and root_offset (N, 3) float64 metres (sway and bob,
         to add to the standing translation).
@@ -141,7 +164,39 @@ def build_rotations(bone_labels: list[str], frames: int, motion: str,
         rotate(f"upperleg01.{side}", rotation_matrix("x", leg))
         knee = rad(spec.knee_bend) * leg_scale * np.clip(np.sin(phase + sign * np.pi / 2), 0, None)
         rotate(f"lowerleg01.{side}", rotation_matrix("x", knee))
+    if spec.arm_lift or spec.squat:
+        _lift_and_squat(spec, phase, turn, rotate, root_offset, leg_scale, legs)
     return rotations, root_offset
+
+
+def _lift_and_squat(spec: MotionSpec, phase, turn, rotate, root_offset, leg_scale: float,
+                    legs: np.ndarray | None) -> None:
+    """Arm raises and squats, each once per cycle from rest (0 at phase 0)."""
+    rad = np.radians
+    cycle = 0.5 * (1.0 - np.cos(phase))              # 0 -> 1 -> 0 once per cycle
+    if spec.arm_side:
+        # Sideways in the first half of each cycle, forwards in the second.
+        up = np.sin(phase) ** 2
+        first = np.sin(phase) >= 0
+        side_lift, forward = rad(spec.arm_side) * up * first, rad(spec.arm_lift) * up * ~first
+    else:
+        side_lift, forward = np.zeros_like(phase), rad(spec.arm_lift) * cycle
+    for side, sign in (("L", 1.0), ("R", -1.0)):
+        rotate(f"upperarm01.{side}", rotation_matrix("y", -sign * side_lift)
+               @ rotation_matrix("x", -forward))
+    if spec.squat:
+        if legs is None:
+            raise ValueError("a squat needs the body's leg joints (motion.leg_joints)")
+        hip = rad(spec.squat) * leg_scale * cycle
+        rotate("spine01", rotation_matrix("x", 0.4 * hip))   # lean forward for balance
+        for side in ("L", "R"):
+            rotate(f"upperleg01.{side}", rotation_matrix("x", -hip))
+            rotate(f"lowerleg01.{side}", rotation_matrix("x", 2.0 * hip))
+            rotate(f"foot.{side}", rotation_matrix("x", -hip))
+        # The ankle of the bent leg (the shin turns by thigh @ knee, both in world axes).
+        thigh, knee = rotation_matrix("x", -hip), rotation_matrix("x", 2.0 * hip)
+        ankle = legs[0] + thigh @ (legs[1] - legs[0]) + thigh @ knee @ (legs[2] - legs[1])
+        root_offset[:, 2] -= ankle[:, 2] - legs[2, 2]
 
 
 @dataclass(frozen=True)

@@ -93,6 +93,11 @@ class SkirtSpec:
 # `--dynamics`: "skinned" poses every piece by linear blend skinning; "sim" simulates the
 # pieces that declare a PinSpec with Blender's cloth solver (core/synth/dynamics.py).
 DYNAMICS = ("skinned", "sim")
+# `--motion`: the procedural motions of core/synth/motion.py (SPECS), each with a full turn.
+MOTIONS = ("turn", "walk", "dance", "raise", "squat")
+# `--appearance`: "plain" (each garment's own pattern, one sun, a grey world) or "varied"
+# (patterns, skin tone, sun and a patterned backdrop drawn from the seed; sequence.py).
+APPEARANCES = ("plain", "varied")
 
 
 @dataclass(frozen=True)

@@ -16,10 +16,11 @@ LABEL_BODY, LABEL_CLOTH = 1, 2
 
 @dataclass(frozen=True)
 class MaterialSpec:
-    """A surface look. kind: "skin" (plain colour) | "checker" | "stripes" (two colours).
+    """A surface look. kind: "skin" (plain colour) | "checker" | "stripes" | "noise" (a
+    mottled print) | "dots" (two colours each).
 
     color_a, color_b: linear RGB in [0, 1]; scale: pattern cells per metre of canonical
-    space; roughness: Principled BSDF roughness.
+    space (per image height for a backdrop); roughness: Principled BSDF roughness.
     """
 
     kind: str
@@ -55,8 +56,13 @@ class RenderSpec:
 
     width, height: pixels.  K: (3, 3) float64 OpenCV intrinsics.  world_to_camera: (4, 4).
     blender_camera: the dict of `core.render.camera.to_blender` for that camera.
-    tracks: the objects.  background: linear RGB of the world.  samples: Cycles samples of
-    the RGB render.  threads: CPU threads Cycles may use.  seed: Cycles noise seed.
+    tracks: the objects.  background: linear RGB of the world (it lights the scene too).
+    backdrop: a pattern that camera rays see behind the person instead of the plain
+    background (screen-space, so it stays put under the static camera), or None.
+    light_direction: the direction the sunlight travels, camera axes (x right, y down,
+    z forward; normalised by the renderer).  light_energy: sun strength (W/m^2).  light_color: its
+    linear RGB.  samples: Cycles samples of the RGB render.  threads: CPU threads Cycles
+    may use.  seed: Cycles noise seed.
     """
 
     width: int
@@ -66,6 +72,10 @@ class RenderSpec:
     blender_camera: dict
     tracks: tuple[MeshTrack, ...]
     background: tuple[float, float, float] = (0.45, 0.45, 0.45)
+    backdrop: MaterialSpec | None = None
+    light_direction: tuple[float, float, float] = (0.4, 0.6, 1.0)
+    light_energy: float = 3.0
+    light_color: tuple[float, float, float] = (1.0, 1.0, 1.0)
     samples: int = 16
     threads: int = 2
     seed: int = 0

@@ -20,6 +20,7 @@ import json
 import math
 import os
 import time
+import dataclasses
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -32,8 +33,8 @@ from ..io.ply import write_ply
 from . import garments as G
 from .inputs import INPUT_KINDS
 from .motion import (MOTIONS, NOISE_KINDS, NoiseSpec, add_motion_noise, build_rotations,
-                     noise_spec)
-from .registry import DYNAMICS, GARMENTS, SynthGarment
+                     leg_joints, noise_spec)
+from .registry import APPEARANCES, DYNAMICS, GARMENTS, SynthGarment
 from .rig import BodyRig
 from .scene_spec import LABEL_BODY, LABEL_CLOTH, MaterialSpec, MeshTrack, RenderSpec
 from .skinning import garment_weights, resolve_collisions
@@ -43,6 +44,7 @@ PHENOTYPE_RANGES = {"gender": (0.0, 1.0), "age": (0.45, 0.75), "muscle": (0.3, 0
 SKIN_TONES = ((0.80, 0.56, 0.44), (0.62, 0.42, 0.30), (0.40, 0.25, 0.16), (0.88, 0.70, 0.58))
 CLOTH_COLOURS = ((0.70, 0.08, 0.08), (0.08, 0.20, 0.60), (0.10, 0.45, 0.15), (0.85, 0.65, 0.10),
                  (0.35, 0.10, 0.50), (0.05, 0.05, 0.05), (0.90, 0.90, 0.88))
+PATTERNS = ("stripes", "checker", "noise", "dots")
 FRAME_MARGIN = 1.12       # image-space margin around the person's extent over all frames
 # world -> camera rotation of `frame_camera`: level, looking along +Y (camera z = world Y)
 CAMERA_ROTATION = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
@@ -59,6 +61,7 @@ class SynthConfig:
     inputs: "exact" | "masks" | "prepared" (inputs.INPUT_KINDS; applied by
         inputs.replace_inputs after rendering).
     dynamics: "skinned" | "sim" (registry.DYNAMICS; "sim" is applied by dynamics.simulate).
+    appearance: "plain" | "varied" (APPEARANCES; `vary_appearance`).
     fov_deg: vertical field of view of the camera.
     """
 
@@ -77,6 +80,7 @@ class SynthConfig:
     motion_noise: str = "iid"
     inputs: str = "exact"
     dynamics: str = "skinned"
+    appearance: str = "plain"
 
     def check(self) -> None:
         """ConfigError naming the first setting out of range (the CLI's flags share the
@@ -102,6 +106,8 @@ class SynthConfig:
                                          f"{', '.join(INPUT_KINDS)}"),
             (self.dynamics in DYNAMICS, f"dynamics {self.dynamics!r}: choose one of "
                                         f"{', '.join(DYNAMICS)}"),
+            (self.appearance in APPEARANCES, f"appearance {self.appearance!r}: choose one "
+                                             f"of {', '.join(APPEARANCES)}"),
             (phenotype_ok, "phenotype needs 6 values in [0, 1]"),
         ], "synthetic sequence")
 
@@ -175,6 +181,40 @@ def _materials(rng: np.random.Generator, garment: SynthGarment) -> tuple[Materia
                        for k, piece in enumerate(garment.pieces))
 
 
+def vary_appearance(seed: int, skin: MaterialSpec, cloth: tuple[MaterialSpec, ...]) -> dict:
+    """The "varied" look of a seed: RenderSpec/MeshTrack fields {"skin", "cloth",
+    "background", "backdrop", "light_direction", "light_energy", "light_color"}.
+
+    Drawn from a stream of its own, so a seed's body, garment, motion and colours are the
+    same under either appearance: each piece keeps its two colours and gets a pattern kind,
+    a scale (x0.5-2 of the garment's) and a roughness; the skin tone is a blend of two of
+    SKIN_TONES; the sun comes from anywhere in front of the person and above the horizon,
+    1.5-5 W/m^2, warm or cool; the world is a grey of 0.15-0.7 that camera rays see as a
+    two-colour pattern.
+    """
+    rng = np.random.default_rng([seed, 1])
+    pieces = tuple(dataclasses.replace(
+        m, kind=PATTERNS[rng.integers(len(PATTERNS))],
+        scale=float(m.scale * np.exp(rng.uniform(np.log(0.5), np.log(2.0)))),
+        roughness=float(rng.uniform(0.4, 0.9))) for m in cloth)
+    a, b = rng.choice(len(SKIN_TONES), size=2, replace=False)
+    t = rng.uniform()
+    tone = (1 - t) * np.asarray(SKIN_TONES[a]) + t * np.asarray(SKIN_TONES[b])
+    direction = (rng.uniform(-0.9, 0.9), rng.uniform(0.1, 0.9), 1.0)
+    warmth = rng.uniform(-1.0, 1.0) * 0.15
+    light_color = (1.0, 1.0 - abs(warmth) / 2, 1.0 - warmth) if warmth > 0 else (
+        1.0 + warmth, 1.0 + warmth / 2, 1.0)
+    grey = rng.uniform(0.15, 0.7)
+    colours = rng.uniform(0.05, 0.9, size=(2, 3))
+    backdrop = MaterialSpec(PATTERNS[rng.integers(len(PATTERNS))],
+                            tuple(map(float, colours[0])), tuple(map(float, colours[1])),
+                            scale=float(rng.uniform(3.0, 12.0)))
+    return {"skin": dataclasses.replace(skin, color_a=tuple(map(float, tone))), "cloth": pieces,
+            "background": (float(grey),) * 3, "backdrop": backdrop,
+            "light_direction": tuple(map(float, direction)),
+            "light_energy": float(rng.uniform(1.5, 5.0)), "light_color": light_color}
+
+
 def _pose(body, rotations, offset, shape) -> "np.ndarray":
     import torch
 
@@ -213,8 +253,9 @@ def prepare(config: SynthConfig) -> SynthData:
     garment = G.build_garment(rig, config.garment, seed=config.seed)
     weights = garment_weights(garment, rig)
 
+    legs = leg_joints(rig.bone_labels, rig.joints)
     rotations, offset = build_rotations(rig.bone_labels, config.frames, config.motion,
-                                        entry.leg_motion_scale)
+                                        entry.leg_motion_scale, legs)
     noisy_rot, noisy_off, noisy_shape = add_motion_noise(
         rotations, offset, phenotype, rig.bone_labels,
         noise_spec(config.motion_noise, config.noise, config.noise_scale), rng, CAMERA_ROTATION)
@@ -236,6 +277,10 @@ def prepare(config: SynthConfig) -> SynthData:
     blender = to_blender(Camera(torch.from_numpy(K), torch.from_numpy(world_to_camera),
                                 config.resolution, config.resolution))
     skin, cloth_materials = _materials(rng, entry)
+    look = {}
+    if config.appearance == "varied":
+        look = vary_appearance(config.seed, skin, cloth_materials)
+        skin, cloth_materials = look.pop("skin"), look.pop("cloth")
     piece_of_face = garment.pieces[garment.faces[:, 0]].astype(np.int32)
     tracks = (
         MeshTrack("Body", LABEL_BODY, faces.astype(np.int32), body_frames.astype(np.float32),
@@ -245,7 +290,8 @@ def prepare(config: SynthConfig) -> SynthData:
                   cloth_materials, piece_of_face),
     )
     render = RenderSpec(config.resolution, config.resolution, K, world_to_camera, blender, tracks,
-                        samples=config.samples, threads=config.threads, seed=config.seed)
+                        samples=config.samples, threads=config.threads, seed=config.seed,
+                        **look)
     stats = {"phenotype": phenotype.tolist(), "noisy_phenotype": noisy_shape.tolist(),
              "body_vertices": int(len(rig.verts)), "cloth_vertices": int(len(garment.verts)),
              "cloth_faces": int(len(garment.faces)),
@@ -253,7 +299,11 @@ def prepare(config: SynthConfig) -> SynthData:
              "pieces": [{"name": piece.name, "cloth_kind": piece.cloth_kind,
                          "vertices": int(np.count_nonzero(garment.pieces == k))}
                         for k, piece in enumerate(entry.pieces)],
-             "max_collision_push_m": pushed, "prepare_seconds": time.perf_counter() - tic}
+             "appearance": {"skin": skin.color_a,
+                            "patterns": [(m.kind, m.scale) for m in cloth_materials],
+                            **{k: asdict(v) if k == "backdrop" else v
+                               for k, v in look.items()}},
+             "leg_joints_m": legs.tolist(), "max_collision_push_m": pushed, "prepare_seconds": time.perf_counter() - tic}
     return SynthData(config, faces.astype(np.int32), garment.faces.astype(np.int32),
                      rig.verts.astype(np.float32), garment.verts.astype(np.float32),
                      body_frames.astype(np.float32), cloth_frames.astype(np.float32),

@@ -12,8 +12,9 @@ from d3human_addon import cli
 from d3human_addon.core.errors import ConfigError, InputError
 from d3human_addon.core.synth.motion import (MAJOR_BONES, MOTIONS, NOISE_KINDS, DriftSpec,
                                              NoiseSpec, add_motion_noise, add_noise,
-                                             axis_angle_matrix, build_rotations, noise_spec,
-                                             rotation_matrix, slow_noise)
+                                             axis_angle_matrix, build_rotations, leg_joints,
+                                             noise_spec,
+                                             SPECS, rotation_matrix, slow_noise)
 from d3human_addon.core.synth.sequence import CAMERA_ROTATION, SynthConfig, frame_camera
 from tests.core.synth.motion_noise_reference import add_noise_reference
 
@@ -25,9 +26,26 @@ def body():
     return load_body_model("anny")
 
 
+def rest_legs(body):
+    return leg_joints(body.bone_names, body.canonical(body.default_shape())[1].double().numpy())
+
+
+def posed(body, rotations, offset):
+    shape = body.default_shape()
+    root = body.standing_translation(shape)[None] + torch.as_tensor(offset, dtype=torch.float32)
+    pose = body.pose_from_rotations(torch.as_tensor(rotations, dtype=torch.float32), root,
+                                    shape=shape)
+    with torch.no_grad():
+        return body.forward(shape, pose).verts.numpy()
+
+
 def angle_deg(rotations):
     trace = np.trace(rotations, axis1=-2, axis2=-1)
     return np.degrees(np.arccos(np.clip((trace - 1) / 2, -1, 1)))
+
+
+def test_the_registry_names_every_motion():
+    assert tuple(SPECS) == MOTIONS
 
 
 def test_rotation_helpers_agree():
@@ -39,14 +57,15 @@ def test_rotation_helpers_agree():
 @pytest.mark.parametrize("motion", MOTIONS)
 def test_every_motion_turns_once_around(body, motion):
     frames = 8
-    rotations, offset = build_rotations(body.bone_names, frames, motion)
+    rotations, offset = build_rotations(body.bone_names, frames, motion, legs=rest_legs(body))
     assert rotations.shape == (frames, 104, 3, 3) and offset.shape == (frames, 3)
     assert np.allclose(rotations @ np.swapaxes(rotations, -1, -2), np.eye(3), atol=1e-9)
     yaw = np.degrees(np.arctan2(rotations[:, 0, 1, 0], rotations[:, 0, 0, 0])) % 360
     assert np.allclose(yaw, np.arange(frames) * 360 / frames)
     limbs = [body.bone_names.index(b) for b in ("upperarm01.L", "upperleg01.R")]
     assert angle_deg(rotations[:, limbs]).max() > 3.0       # the limbs move
-    assert angle_deg(rotations[:, limbs]).max() < 60.0      # but stay moderate
+    # but stay moderate, save the arm raises that are the point of "raise"
+    assert angle_deg(rotations[:, limbs]).max() < (110.0 if motion == "raise" else 60.0)
 
 
 def test_turn_faces_the_camera_then_turns_left(body):
@@ -62,6 +81,25 @@ def test_turn_faces_the_camera_then_turns_left(body):
     # A quarter turn later the same vertex points along +X (turned to the person's left).
     direction = verts[1, nose, :2] - verts[1, head, :2].mean(0)
     assert direction[0] > 0.05 and abs(direction[1]) < 0.05
+
+
+def test_squat_keeps_the_feet_on_the_floor(body):
+    rotations, offset = build_rotations(body.bone_names, 8, "squat", legs=rest_legs(body))
+    verts = posed(body, rotations, offset)
+    floor = verts[:, :, 2].min(1)
+    assert np.abs(floor - floor[0]).max() < 0.01            # no floating, no sinking
+    top = verts[:, :, 2].max(1)
+    assert top[0] - top.min() > 0.2                         # the head goes down by 20+ cm
+    with pytest.raises(ValueError, match="leg joints"):
+        build_rotations(body.bone_names, 8, "squat")
+
+
+def test_raise_lifts_the_hands_above_the_head(body):
+    rotations, offset = build_rotations(body.bone_names, 8, "raise")
+    verts = posed(body, rotations, offset)
+    rest = posed(body, rotations[:1] * 0 + np.eye(3), offset[:1])
+    head_top = rest[0, :, 2].max()
+    assert verts[:, :, 2].max() > head_top + 0.05            # hands over the head at a peak
 
 
 def test_unknown_motion_is_a_user_error(body):

@@ -152,3 +152,33 @@ def test_user_errors_exit_with_one(synth_run, tmp_path, capsys):
     assert cli.main(["synth", str(tmp_path / "x"), "--frames", "0"]) == 1
     assert "frames must be in 1..10000" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_varied_appearance_changes_pixels_not_geometry(synth_run, tmp_path):
+    """The same seed under --appearance varied: masks and meshes unchanged (the look is
+    drawn from its own stream), a patterned backdrop behind the person where the plain
+    look has one flat grey, and every draw recorded in synth.json."""
+    plain, _, _ = synth_run
+    varied = tmp_path / "varied"
+    assert cli.main(["synth", str(varied), "--frames", str(FRAMES), "--resolution", "64",
+                     "--garment", "tshirt-shorts", "--motion", "turn", "--seed", "1",
+                     "--appearance", "varied"]) == 0
+    for i in range(FRAMES):
+        name = f"{i:06d}.png"
+        assert np.array_equal(cv2.imread(str(plain / "masks" / name), cv2.IMREAD_UNCHANGED),
+                              cv2.imread(str(varied / "masks" / name), cv2.IMREAD_UNCHANGED))
+        gt = f"ground_truth/frames/cloth_{i:06d}.ply"
+        assert np.array_equal(read_mesh(plain / gt)[0], read_mesh(varied / gt)[0])
+    person = cv2.imread(str(plain / "masks" / "000000.png"), cv2.IMREAD_UNCHANGED) > 0
+    # Away from the antialiased silhouette; what is left in the plain look is Cycles' noise.
+    mask = cv2.dilate(person.astype(np.uint8), np.ones((5, 5), np.uint8)) == 0
+    spread = {}
+    for name, folder in (("plain", plain), ("varied", varied)):
+        image = cv2.imread(str(folder / "images" / "000000.png")).astype(np.float64)
+        spread[name] = float(image[mask].std(0).max())
+    print(spread)
+    assert spread["plain"] < 2.0 and spread["varied"] > 8.0
+    look = json.loads((varied / "synth.json").read_text())["stats"]["appearance"]
+    assert look["backdrop"]["kind"] in ("stripes", "checker", "noise", "dots")
+    assert 1.5 <= look["light_energy"] <= 5.0
+    assert json.loads((varied / "synth.json").read_text())["config"]["appearance"] == "varied"

@@ -92,7 +92,7 @@ class DetailStage(OptimizedStage):
         self.device = data.device
         self.total_steps = s.steps
         self.warnings: list[str] = []
-        result = load_result(self.result_dir)
+        result = load_result(self.result_dir, with_sequence=False)  # `data` has it
         template = template_settings_of(result)
         self.seq = data.seq
         torch.manual_seed(s.seed)

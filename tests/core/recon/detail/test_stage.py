@@ -213,7 +213,7 @@ def test_a_stage_1_from_before_bones_npz_goes_on_to_stage_2(stage1, small_sequen
     (folder / "bones.npz").unlink()
     with pytest.raises(InputError, match="bones.npz: not found.*reconstruct"):
         load_result(folder)
-    job = make_job(request(small_sequence, folder, overrides={"detail": {"steps": 2}}))
+    job = make_job(request(small_sequence, folder, overrides=dict(STAGE1, detail={"steps": 2})))
     np.testing.assert_allclose(np.load(folder / "bones.npz")["bone_transforms"], stored,
                                atol=1e-6)
     job.run()

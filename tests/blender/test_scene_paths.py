@@ -1,0 +1,50 @@
+"""A built scene finds its result folder from any working directory: after the project
+folder moved as a whole, and after the .blend alone was saved elsewhere."""
+
+import shutil
+
+import bpy
+import pytest
+
+from d3human_addon import cli
+from d3human_addon.core.errors import InputError
+from d3human_addon.scene.build import RESULT_PATH, RESULT_RELATIVE, result_path
+from tests.blender.conftest import make_gt_result
+
+
+def _collection():
+    return next(c for c in bpy.data.collections if RESULT_PATH in c)
+
+
+def test_result_path_survives_moves_and_other_working_directories(addon_module, clean_scene,
+                                                                  tmp_path, monkeypatch):
+    project = tmp_path / "project"
+    make_gt_result(project, 2)
+    blend = project / "scene.blend"
+    assert cli.main(["build-blend", str(project / "result"), "--out", str(blend),
+                     "--texture-size", "0"]) == 0
+    moved = tmp_path / "moved"
+    shutil.move(str(project), str(moved))            # the absolute path is stale now
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    bpy.ops.wm.open_mainfile(filepath=str(moved / "scene.blend"), load_ui=False)
+    collection = _collection()
+    assert collection[RESULT_RELATIVE] == "//result"
+    assert result_path(collection) == str(moved / "result")
+
+    # The operators that read the result folder work from here.
+    bpy.context.view_layer.objects.active = next(
+        o for o in collection.all_objects if o.get("d3human_role") == "armature")
+    assert bpy.ops.d3human.apply_motion(filepath=str(moved / "result")) == {'FINISHED'}
+
+    # The .blend alone saved somewhere else: the relative path misses, the absolute holds.
+    collection[RESULT_PATH] = str(moved / "result")
+    other = tmp_path / "other" / "copy.blend"
+    other.parent.mkdir()
+    bpy.ops.wm.save_as_mainfile(filepath=str(other), check_existing=False)
+    assert result_path(_collection()) == str(moved / "result")
+
+    shutil.rmtree(moved / "result")
+    with pytest.raises(InputError, match="its result folder is gone"):
+        result_path(_collection())
