@@ -160,15 +160,17 @@ def _materials(result, name: str, cache_dir: str, texture_size: int):
 def build_scene(result, name: str = "reconstruction", cache_dir: str | None = None,
                 with_camera: bool = True, texture_size: int = 1024,
                 blend_path: str | None = None) -> BuiltScene:
-    """Objects for a `core.io.result.ResultFolder`. PC2 detail caches and baked textures
-    go to `cache_dir` (default: the result folder). Frame k of the sequence is Blender
-    frame k. `texture_size` 0 skips texture baking. `blend_path`: where the .blend will
+    """Objects for a `core.io.result.ResultFolder`, in a new collection (a rebuild makes
+    `name.001` beside the first, leaving it as it was). PC2 detail caches and baked
+    textures go to `cache_dir` (default: the result folder). Frame k of the sequence is
+    Blender frame k. `texture_size` 0 skips texture baking. `blend_path`: where the .blend will
     be saved (default: the open one), for the collection's relative result path."""
     scene = bpy.context.scene
     cache_dir = cache_dir or str(result.path)
+    collection = objects.new_collection(name)
+    name = collection.name  # a rebuild gets name.001: its objects and caches follow it
     body_material, cloth_material, body_uvs, cloth_uvs = _materials(
         result, name, cache_dir, texture_size)
-    collection = objects.ensure_collection(name)
     rig = armature.build_armature(f"{name}_armature", result.bone_names, result.parents,
                                   result.rest_joints, collection)
     armature.animate_armature(rig, result.bone_names, result.parents,

@@ -18,6 +18,14 @@ def ensure_collection(name: str, parent: bpy.types.Collection | None = None):
     return collection
 
 
+def new_collection(name: str, parent: bpy.types.Collection | None = None):
+    """A fresh collection linked under `parent` (default: the scene's); Blender numbers the
+    name (name.001, ...) when one of that name exists, so nothing already built is mixed in."""
+    collection = bpy.data.collections.new(name)
+    (parent or bpy.context.scene.collection).children.link(collection)
+    return collection
+
+
 def mesh_object(name: str, verts: np.ndarray, faces: np.ndarray,
                 collection: bpy.types.Collection, smooth: bool = True) -> bpy.types.Object:
     """A mesh object from (V,3) float vertices and (F,3) int triangles."""

@@ -8,7 +8,8 @@ import pytest
 
 from d3human_addon import cli
 from d3human_addon.core.errors import InputError
-from d3human_addon.scene.build import RESULT_PATH, RESULT_RELATIVE, result_path
+from d3human_addon.core.io.result import load_result
+from d3human_addon.scene.build import RESULT_PATH, RESULT_RELATIVE, build_scene, result_path
 from tests.blender.conftest import make_gt_result
 
 
@@ -37,6 +38,14 @@ def test_result_path_survives_moves_and_other_working_directories(addon_module, 
     bpy.context.view_layer.objects.active = next(
         o for o in collection.all_objects if o.get("d3human_role") == "armature")
     assert bpy.ops.d3human.apply_motion(filepath=str(moved / "result")) == {'FINISHED'}
+
+    # A rebuild goes into a collection of its own; the first keeps its objects.
+    first = {o.name for o in collection.all_objects}
+    rebuilt = build_scene(load_result(moved / "result"), name=collection.name, texture_size=0)
+    assert rebuilt.collection.name == f"{collection.name}.001"
+    assert {o.name for o in collection.all_objects} == first
+    assert not first & {o.name for o in rebuilt.collection.all_objects}
+    bpy.data.collections.remove(rebuilt.collection)
 
     # The .blend alone saved somewhere else: the relative path misses, the absolute holds.
     collection[RESULT_PATH] = str(moved / "result")

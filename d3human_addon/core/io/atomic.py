@@ -5,8 +5,9 @@ sees either the old complete file or the new complete one. What lands in place h
 permissions any other file would get (0666 / 0777 less the umask), not the private 0600 /
 0700 of a temporary file.
 
-`atomic_dir` replaces an existing folder only when d3human wrote it (see `check_replaceable`),
-so `--overwrite` pointed at the wrong folder refuses instead of deleting someone's work.
+`atomic_dir` replaces an existing folder only when d3human wrote it as a sequence (see
+`check_replaceable`), so `--overwrite` pointed at the wrong folder (someone's work, or a
+reconstruction result) refuses instead of deleting it.
 """
 
 from __future__ import annotations
@@ -25,25 +26,19 @@ from ..errors import InputError
 # The records by which a folder is known to be d3human's: file name -> its "format" value.
 OWN_RECORDS = {"sequence.json": "d3human-sequence", "result.json": "d3human-result",
                "synth.json": "d3human-synth"}
+SEQUENCE_RECORDS = ("sequence.json", "synth.json")  # what atomic_dir's writers make
 # Frame folders of a sequence, replaced one at a time by the importers (layout.FRAME_FOLDERS;
 # repeated here so that this module stays free of OpenCV).
 SEQUENCE_PARTS = ("images", "masks", "normals")
 _RECORD_BYTES = 16 * 1024 * 1024
 
 
-def _umask_at_import() -> int:
-    # Setting the umask to read it is process-wide: done once, while the module is imported.
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-_IMPORT_UMASK = _umask_at_import()
+_first_umask: list[int] = []
 
 
 def current_umask() -> int:
     """The process umask, read without changing it where the system allows (Linux /proc);
-    elsewhere the umask when this module was imported."""
+    elsewhere read once by setting it back at once (process-wide, so only the first time)."""
     try:
         with open("/proc/self/status", encoding="ascii", errors="replace") as fh:
             for line in fh:
@@ -51,7 +46,11 @@ def current_umask() -> int:
                     return int(line.split()[1], 8)
     except (OSError, ValueError, IndexError):
         pass
-    return _IMPORT_UMASK
+    if not _first_umask:
+        mask = os.umask(0o022)
+        os.umask(mask)
+        _first_umask.append(mask)
+    return _first_umask[0]
 
 
 def _give_default_mode(path: str | os.PathLike, folder: bool) -> None:
@@ -89,9 +88,9 @@ def save_npz(path: str | os.PathLike, **arrays: np.ndarray) -> None:
         np.savez(fh, **arrays)
 
 
-def _has_own_record(folder: Path) -> bool:
-    for name, fmt in OWN_RECORDS.items():
-        record = folder / name
+def _has_own_record(folder: Path, records) -> bool:
+    for name in records:
+        fmt, record = OWN_RECORDS[name], folder / name
         try:
             if not record.is_file() or record.stat().st_size > _RECORD_BYTES:
                 continue
@@ -103,20 +102,23 @@ def _has_own_record(folder: Path) -> bool:
     return False
 
 
-def written_by_d3human(folder: str | os.PathLike) -> bool:
-    """Whether `folder` is one d3human wrote: it holds a sequence.json, result.json or
-    synth.json of ours (by its "format"), or it is a frame folder (images/, masks/,
-    normals/) of such a sequence."""
+def written_by_d3human(folder: str | os.PathLike, records=tuple(OWN_RECORDS)) -> bool:
+    """Whether `folder` is one d3human wrote: it holds one of `records` (names in
+    OWN_RECORDS) of ours (by its "format"), or, for a sequence's records, it is a frame
+    folder (images/, masks/, normals/) of such a sequence."""
     folder = Path(folder)
     if not folder.is_dir():
         return False
-    if _has_own_record(folder):
+    if _has_own_record(folder, records):
         return True
-    return folder.name in SEQUENCE_PARTS and _has_own_record(folder.parent)
+    sequence = [r for r in records if r in SEQUENCE_RECORDS]
+    return bool(sequence) and folder.name in SEQUENCE_PARTS \
+        and _has_own_record(folder.parent, sequence)
 
 
 def check_replaceable(path: str | os.PathLike) -> None:
-    """Refuse to replace `path` unless it is missing, an empty folder, or d3human's.
+    """Refuse to replace `path` unless it is missing, an empty folder, or a sequence (or a
+    sequence's frame folder) that d3human wrote; a result folder is never replaced here.
 
     Raises:
         InputError: `path` is a file, or a folder with contents d3human did not write.
@@ -126,11 +128,12 @@ def check_replaceable(path: str | os.PathLike) -> None:
         return
     if not path.is_dir():
         raise InputError(f"{path}: exists and is not a folder; not replacing it")
-    if not any(path.iterdir()) or written_by_d3human(path):
+    if not any(path.iterdir()) or written_by_d3human(path, SEQUENCE_RECORDS):
         return
-    raise InputError(f"{path}: not replaced, because d3human did not write this folder (it holds "
-                     f"no sequence.json, result.json or synth.json of d3human's); choose a new "
-                     f"or empty folder")
+    what = ("it is a reconstruction result" if written_by_d3human(path, ("result.json",))
+            else "d3human did not write this folder (it holds no sequence.json or synth.json "
+                 "of d3human's)")
+    raise InputError(f"{path}: not replaced, because {what}; choose a new or empty folder")
 
 
 @contextlib.contextmanager

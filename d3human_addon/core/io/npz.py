@@ -34,8 +34,9 @@ except ImportError:  # Python built without lzma: zipfile cannot read such entri
     _LZMA_ERRORS = ()
 
 # Default cap on what one archive's arrays take in memory, per member and all together. The
-# largest model files we read (SMPL-X, float64) hold about 300 MB.
-MAX_NPZ_BYTES = 1 << 30
+# largest model files we read (SMPL-X, float64) hold about 300 MB; a result's detail.npz
+# holds 360 kB per frame at 30k vertices, so 4 GiB is ~12,000 frames.
+MAX_NPZ_BYTES = 4 << 30
 # Deflate reaches ~1000:1 only on constant data; genuine arrays that large are stored
 # uncompressed by np.savez. Below the grace size a high ratio is harmless.
 MAX_INFLATE_RATIO = 100

@@ -210,12 +210,13 @@ def _shape(path: Path, body_model: str) -> np.ndarray:
 
 
 def _open_sequence(path: Path, seq: Path):
-    """The sequence result.json names, validated as a sequence given on the command line is
-    (nothing is sized from its sequence.json before that)."""
+    """The sequence result.json names, for its cameras, size, fps and media. Its frames are
+    not decoded (a scene is built on every Build Scene, Export and Swap): `Sequence` checks
+    sequence.json's frame count against the image files before sizing anything."""
     from .sequence import load_sequence
 
     try:
-        return load_sequence(seq)
+        return load_sequence(seq, check=False)
     except InputError as exc:
         raise InputError(f"{path / RESULT_JSON}: its sequence {seq} is not usable: {exc}") \
             from None

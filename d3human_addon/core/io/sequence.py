@@ -66,6 +66,9 @@ class Frame:
                 "world_to_camera": tensor(self.world_to_camera, torch.float32)}
 
 
+UNCHECKED_FRAMES = 100_000  # ~55 min at 30 fps; the cameras of so many frames take ~20 MB
+
+
 class Sequence:
     """A validated sequence folder with lazy per-frame access.
 
@@ -107,9 +110,15 @@ class Sequence:
     def _check_frame_count(self) -> None:
         # Arrays are sized from 'frames' (the cameras of a static camera.json, the loaders'
         # targets): a count the images do not back is refused before anything is allocated.
+        # A sequence copied without its frames (to build a scene elsewhere) keeps a bound.
         images = self.path / L.IMAGES
+        if not images.is_dir():
+            if self.frames > UNCHECKED_FRAMES:
+                raise InputError(f"{self.path / L.SEQUENCE_JSON}: 'frames' is {self.frames}, "
+                                 f"more than {UNCHECKED_FRAMES} with no {L.IMAGES}/ to back it")
+            return
         try:
-            present = len(L.list_frames(images).frames) if images.is_dir() else 0
+            present = len(L.list_frames(images).frames)
         except OSError as exc:
             raise InputError(f"{images}: cannot list ({exc.strerror or exc})") from None
         if present != self.frames:
@@ -233,6 +242,10 @@ def fingerprint(path: str | os.PathLike) -> str:
     for folder in L.FRAME_FOLDERS:
         if not (root / folder).is_dir():
             continue
-        for index, file in sorted(L.list_frames(root / folder).frames.items()):
-            digest.update(f"{folder}/{file.name} {file.stat().st_size}\n".encode())
+        try:
+            for index, file in sorted(L.list_frames(root / folder).frames.items()):
+                digest.update(f"{folder}/{file.name} {file.stat().st_size}\n".encode())
+        except OSError as exc:
+            raise InputError(f"{root / folder}: cannot list its frames ({exc.strerror or exc})"
+                             ) from None
     return digest.hexdigest()

@@ -18,7 +18,8 @@ from pathlib import Path
 from ..errors import InputError
 from ..io.result import RESULT_JSON, read_info, sequence_of
 
-START_OVER = "pass --overwrite to start over, or choose a new --out"
+START_OVER = ("start over with --overwrite (or delete the folder), or choose another result "
+              "folder (--out)")
 CHECKPOINT_FIELDS = ("sequence_sha256", "settings_sha256")
 
 

@@ -22,7 +22,7 @@ from pathlib import Path
 import torch
 
 from ..errors import ConfigError, InputError
-from ..io.atomic import written_by_d3human
+from ..io.atomic import SEQUENCE_RECORDS, written_by_d3human
 from ..io.result import BONES_NPZ, read_info
 from ..io.sequence import fingerprint, load_sequence
 from .detail.settings import load_detail_settings
@@ -144,7 +144,7 @@ def make_job(request: ReconstructRequest) -> Job:
     identity = RunIdentity(seq.path, fingerprint(seq.path),
                            {"template": settings.to_dict(), "detail": detail_settings.to_dict()})
     if request.overwrite:
-        _check_removable(request.out)
+        _check_removable(request.out, seq.path)
     else:
         _check_finished_stages(request, identity)
     data = SequenceInput(seq, device, request.body_model_path)
@@ -184,15 +184,20 @@ def _check_finished_stages(request: ReconstructRequest, identity: RunIdentity) -
             identity.check_finished(request.out, name, marker, compare_settings=False)
 
 
-def _check_removable(out: Path) -> None:
-    """Refuse `--overwrite` of a folder d3human did not write: it must be missing, empty, or
-    hold a result.json of ours or a run's stage markers or checkpoints."""
+def _check_removable(out: Path, sequence: Path) -> None:
+    """Refuse `--overwrite` of anything but a result folder: `out` must be missing, empty, or
+    hold a result.json of ours or a run's stage markers or checkpoints, and be neither a
+    sequence nor a folder holding the run's own sequence."""
     if not os.path.lexists(out) or out.is_symlink():
         return
     if not out.is_dir():
         raise InputError(f"{out}: exists and is not a folder; not replacing it")
+    here, seq = out.resolve(), Path(sequence).resolve()
+    if here == seq or here in seq.parents or written_by_d3human(out, SEQUENCE_RECORDS):
+        raise InputError(f"{out}: not replaced, because it is (or holds) a sequence folder; "
+                         f"choose another --out for the result")
     names = [n.format(stage=s) for n in (DONE_NAME, CHECKPOINT_NAME) for s in STAGES]
-    if any(out.iterdir()) and not written_by_d3human(out) \
+    if any(out.iterdir()) and not written_by_d3human(out, ("result.json",)) \
             and not any((out / n).is_file() for n in names):
         raise InputError(f"{out}: not replaced, because d3human did not write this folder (no "
                          f"result.json, stage markers or checkpoints of d3human's); choose a "

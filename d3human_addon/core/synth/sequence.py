@@ -16,11 +16,11 @@ weights) and frames/{body,cloth}_NNNNNN.ply (posed, world space, metres).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
 import time
-import dataclasses
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -303,7 +303,8 @@ def prepare(config: SynthConfig) -> SynthData:
                             "patterns": [(m.kind, m.scale) for m in cloth_materials],
                             **{k: asdict(v) if k == "backdrop" else v
                                for k, v in look.items()}},
-             "leg_joints_m": legs.tolist(), "max_collision_push_m": pushed, "prepare_seconds": time.perf_counter() - tic}
+             "leg_joints_m": legs.tolist(), "max_collision_push_m": pushed,
+             "prepare_seconds": time.perf_counter() - tic}
     return SynthData(config, faces.astype(np.int32), garment.faces.astype(np.int32),
                      rig.verts.astype(np.float32), garment.verts.astype(np.float32),
                      body_frames.astype(np.float32), cloth_frames.astype(np.float32),

@@ -131,9 +131,10 @@ def test_directory_claiming_gigabytes_is_refused(tmp_path):
     path = tmp_path / "claims.npz"
     np.savez(path, a=np.zeros(4))
     set_directory_size(path, "a.npy", 0xFFFFFFF0)
-    with pytest.raises(InputError, match=rf"claims\.npz: array 'a' would take 4\.0 GiB .* "
-                                         rf"{MAX_NPZ_BYTES >> 30}\.0 GiB"):
-        read_npz(path)
+    with pytest.raises(InputError, match=r"claims\.npz: array 'a' would take 4\.0 GiB .* "
+                                         r"1\.0 GiB"):
+        read_npz(path, max_bytes=1 << 30)
+    assert MAX_NPZ_BYTES >= 1 << 30  # the default: a long result's detail.npz fits
 
 
 def test_huge_declared_shape_is_refused_not_allocated(tmp_path):

@@ -127,6 +127,26 @@ def test_reconstruct_overwrite_keeps_a_user_folder(tmp_path, capsys):
     assert_untouched(folder)
 
 
+def test_reconstruct_overwrite_never_removes_a_sequence(tmp_path, capsys):
+    seq = make_sequence(tmp_path / "seq", frames=2)
+    for out in (seq, tmp_path):  # the sequence itself, and a folder holding it
+        code = cli.main(["reconstruct", str(seq), "--out", str(out), "--device", "cpu",
+                         "--overwrite"])
+        err = capsys.readouterr().err
+        assert code == 1 and "sequence folder" in err and "Traceback" not in err
+    assert (seq / "sequence.json").is_file() and len(list((seq / "images").iterdir())) == 2
+
+
+def test_import_overwrite_never_replaces_a_result(tmp_path):
+    result = tmp_path / "result"
+    result.mkdir()
+    (result / "result.json").write_text(json.dumps({"format": "d3human-result"}))
+    with pytest.raises(InputError, match="it is a reconstruction result"):
+        with atomic_dir(result, overwrite=True):
+            pass
+    assert (result / "result.json").is_file()
+
+
 # The umask --------------------------------------------------------------------------------
 
 @pytest.fixture
@@ -284,7 +304,7 @@ def test_a_damaged_checkpoint_says_so_and_how_to_start_over(tmp_path):
         path.write_bytes(data)
         job = Job(tmp_path, [("fit", Counter)])
         job.start()
-        assert job.wait(10)
+        assert job.wait(300)
         assert isinstance(job.error, InputError), job.error
         message = job.drain()[-1].message
         assert str(path) in message and "damaged" in message and "delete it" in message

@@ -176,7 +176,6 @@ def test_varied_appearance_changes_pixels_not_geometry(synth_run, tmp_path):
     for name, folder in (("plain", plain), ("varied", varied)):
         image = cv2.imread(str(folder / "images" / "000000.png")).astype(np.float64)
         spread[name] = float(image[mask].std(0).max())
-    print(spread)
     assert spread["plain"] < 2.0 and spread["varied"] > 8.0
     look = json.loads((varied / "synth.json").read_text())["stats"]["appearance"]
     assert look["backdrop"]["kind"] in ("stripes", "checker", "noise", "dots")
