@@ -1,7 +1,8 @@
 """Per-scene settings, stored on the scene so a saved .blend remembers them."""
 
 import bpy
-from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
+                       IntProperty, StringProperty)
 
 
 def _profile_items() -> list[tuple[str, str, str]]:
@@ -9,6 +10,15 @@ def _profile_items() -> list[tuple[str, str, str]]:
     from .core.recon.template.settings import profile_descriptions
 
     return [(name, name.title(), text) for name, text in profile_descriptions().items()]
+
+
+class D3HumanBonePair(bpy.types.PropertyGroup):
+    """One row of the bone map: a BVH joint and the body bone it drives."""
+
+    source: StringProperty(name="BVH Joint", description="A joint of the BVH file (a "
+                           "'prefix:' such as Mixamo's 'mixamorig:' may be left out)")
+    target: StringProperty(name="Body Bone", description="The body model's bone this "
+                           "joint drives; empty: none")
 
 
 class D3HumanSceneSettings(bpy.types.PropertyGroup):
@@ -41,6 +51,11 @@ class D3HumanSceneSettings(bpy.types.PropertyGroup):
     environment_report: StringProperty(
         name="Environment", description="Last environment check, one line per item",
         default="")
+    bone_map: CollectionProperty(
+        type=D3HumanBonePair, name="Bone Map",
+        description="Which BVH joint drives which body bone in Apply Motion; empty: the "
+                    "CMU / Mixamo joint names")
+    bone_map_index: IntProperty(default=0)
     # Validation, refreshed by every import and by Validate.
     validation_report: StringProperty(default="")
     sequence_valid: BoolProperty(default=False)
@@ -56,7 +71,7 @@ class D3HumanSceneSettings(bpy.types.PropertyGroup):
     job_preview: StringProperty(default="", subtype='FILE_PATH')
 
 
-CLASSES = (D3HumanSceneSettings,)
+CLASSES = (D3HumanBonePair, D3HumanSceneSettings)
 
 
 def attach():

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import bpy
-from bpy.props import EnumProperty, FloatProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper
 
 # Plain-data tables (no torch, no numpy): the menus below are built from them when the
@@ -67,8 +67,8 @@ class D3HUMAN_OT_build_scene(HardenedOperator):
 
 
 class D3HUMAN_OT_prepare_cloth(_NeedsReconstruction):
-    """Simulate the garments as cloth (pinned where they hug the body) with the body as a
-    collider"""
+    """Simulate the garments as cloth (pinned where they are held on the body) with the
+    body as a collider"""
 
     bl_idname = "d3human.prepare_cloth"
     bl_label = "Prepare Cloth Simulation"
@@ -76,20 +76,34 @@ class D3HUMAN_OT_prepare_cloth(_NeedsReconstruction):
 
     preset: EnumProperty(name="Garment", default="shirt", items=[
         (kind.name, kind.label, kind.description) for kind in GARMENT_KINDS.values()])
-    tight: FloatProperty(name="Pinned Within", description="Garment vertices this close to "
-                         "the body follow the skeleton exactly", default=0.01, min=0.0,
-                         max=0.2, unit='LENGTH')
-    loose: FloatProperty(name="Free Beyond", description="Garment vertices this far from the "
-                         "body are fully simulated", default=0.04, min=0.001, max=0.5,
-                         unit='LENGTH')
+    # Defaults: scene.cloth.DEFAULT_HUG and DEFAULT_PIN_WIDTH (tested to agree).
+    tight: FloatProperty(name="Hugs Within", description="Garment vertices this close to "
+                         "the body hug it; only hugging vertices near where the garment is "
+                         "held (top edge, tight cuffs, shoulders) are pinned", default=0.02,
+                         min=0.0, max=0.2, unit='LENGTH')
+    pin_width: FloatProperty(name="Pin Band Width", description="How far the pinned band "
+                             "reaches from the top edge, tight cuffs and shoulders; the pin "
+                             "fades out over as much again", default=0.045, min=0.005,
+                             max=0.5, unit='LENGTH')
+    preview_pins: bpy.props.BoolProperty(name="Preview Pins", description="Show the pin "
+                                         "band in Weight Paint on the active (or first) "
+                                         "garment", default=True)
 
     def run(self, context):
-        from ..scene.cloth import prepare_cloth
+        from ..scene.cloth import prepare_cloth, preview_pins, read_pin_weights
 
         parts = active_reconstruction(context)
+        if context.object is not None and context.object.mode == 'EDIT':
+            bpy.ops.object.mode_set(mode='OBJECT')  # edit-mode data would undo the pins
+        shares = []
         for garment in parts["garments"]:
             prepare_cloth(garment, parts["body"], preset=self.preset, tight=self.tight,
-                          loose=max(self.loose, self.tight + 1e-3))
+                          pin_width=self.pin_width)
+            shares.append(f"{garment.name} {100 * (read_pin_weights(garment) > 0).mean():.0f}%")
+        if self.preview_pins and parts["garments"]:
+            active = context.active_object
+            preview_pins(active if active in parts["garments"] else parts["garments"][0])
+        self.report({'INFO'}, "Pinned vertices: " + (", ".join(shares) or "no garment"))
         return {'FINISHED'}
 
 
@@ -157,8 +171,8 @@ class D3HUMAN_OT_swap_garment(_NeedsReconstruction):
 
 
 class D3HUMAN_OT_apply_motion(_NeedsReconstruction):
-    """Animate the selected reconstruction with another motion: a BVH file, a motion.npz
-    or another result folder (bone map in core/body/retarget.py)"""
+    """Animate the selected reconstruction with another motion: a BVH file (through the
+    panel's bone map), a motion.npz or another result folder"""
 
     bl_idname = "d3human.apply_motion"
     bl_label = "Apply Motion"
@@ -167,6 +181,11 @@ class D3HUMAN_OT_apply_motion(_NeedsReconstruction):
     filepath: StringProperty(name="Motion", subtype='FILE_PATH',
                              description=".bvh, motion.npz, or a result folder")
     filter_glob: StringProperty(default="*.bvh;*.npz", options={'HIDDEN'})
+    match_rest: BoolProperty(
+        name="Match Rest Poses", default=False,
+        description="BVH only: first turn each body bone onto the BVH's rest pose (a "
+                    "T-posed BVH lifts the arms); off, a BVH frame at its rest pose gives "
+                    "the body's rest pose")
 
     def invoke(self, context, event):
         context.window_manager.fileselect_add(self)
@@ -182,11 +201,88 @@ class D3HUMAN_OT_apply_motion(_NeedsReconstruction):
         result = load_result(result_path(parts["armature"].users_collection[0]))
         prefs = get_preferences()
         model = prefs.body_model_path(result.body_model) if prefs else ""
-        frames = apply_motion(parts, result, bpy.path.abspath(self.filepath),
-                              body_model_path=bpy.path.abspath(model) if model else None)
-        self.report({'INFO'}, f"Applied {frames} frames of motion")
+        bone_map = [(row.source, row.target) for row in context.scene.d3human.bone_map]
+        applied = apply_motion(parts, result, bpy.path.abspath(self.filepath),
+                               body_model_path=bpy.path.abspath(model) if model else None,
+                               bone_map=bone_map or None, match_rest=self.match_rest)
+        text = f"Applied {applied.frames} frames of motion"
+        if applied.detail_removed:
+            text += ("; per-frame detail removed from " + ", ".join(applied.detail_removed)
+                     + ": it belongs to the reconstructed motion")
+        if bone_map and applied.missing_joints:
+            text += "; bone map joints not in the BVH: " + ", ".join(applied.missing_joints)
+        self.report({'INFO'}, text)
+        return {'FINISHED'}
+
+
+def _fill_bone_map(settings, pairs) -> None:
+    settings.bone_map.clear()
+    for source, target in pairs:
+        row = settings.bone_map.add()
+        row.source, row.target = source, target
+    settings.bone_map_index = 0
+
+
+_BONE_MAP_ACTIONS = [
+    ('DEFAULTS', "Load Defaults", "Fill the map with the CMU / Mixamo joint names"),
+    ('ADD', "Add", "Add a row"),
+    ('REMOVE', "Remove", "Remove the selected row")]
+
+
+class D3HUMAN_OT_bone_map(HardenedOperator):
+    """Edit the bone map Apply Motion uses for BVH files (empty: CMU / Mixamo names)"""
+
+    bl_idname = "d3human.bone_map"
+    bl_label = "Edit Bone Map"
+    bl_options = {'REGISTER', 'UNDO', 'INTERNAL'}
+
+    action: EnumProperty(name="Action", items=_BONE_MAP_ACTIONS)
+
+    @classmethod
+    def description(cls, context, properties):
+        return next(text for name, _, text in _BONE_MAP_ACTIONS if name == properties.action)
+
+    def run(self, context):
+        from ..core.body.retarget import ANNY_BONE_MAP
+
+        settings = context.scene.d3human
+        if self.action == 'DEFAULTS':
+            _fill_bone_map(settings, ANNY_BONE_MAP.items())
+        elif self.action == 'ADD':
+            settings.bone_map.add()
+            settings.bone_map_index = len(settings.bone_map) - 1
+        elif 0 <= settings.bone_map_index < len(settings.bone_map):
+            settings.bone_map.remove(settings.bone_map_index)
+            settings.bone_map_index = max(0, settings.bone_map_index - 1)
+        return {'FINISHED'}
+
+
+class D3HUMAN_OT_bone_map_from_bvh(HardenedOperator):
+    """List a BVH file's joints in the bone map, each with a guessed body bone (CMU,
+    Mixamo, SMPL and other common names)"""
+
+    bl_idname = "d3human.bone_map_from_bvh"
+    bl_label = "Read From BVH"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    filepath: StringProperty(name="BVH", subtype='FILE_PATH')
+    filter_glob: StringProperty(default="*.bvh", options={'HIDDEN'})
+
+    def invoke(self, context, event):
+        context.window_manager.fileselect_add(self)
+        return {'RUNNING_MODAL'}
+
+    def run(self, context):
+        from ..core.body.retarget import bvh_joint_names, guess_bone_map
+
+        joints = bvh_joint_names(bpy.path.abspath(self.filepath))
+        guess = guess_bone_map(joints)
+        _fill_bone_map(context.scene.d3human, [(j, guess.get(j, "")) for j in joints])
+        self.report({'INFO'}, f"{len(joints)} joints, {len(guess)} matched to body bones; "
+                              "set or clear the others in the bone map")
         return {'FINISHED'}
 
 
 CLASSES = (D3HUMAN_OT_build_scene, D3HUMAN_OT_prepare_cloth, D3HUMAN_OT_export,
-           D3HUMAN_OT_swap_garment, D3HUMAN_OT_apply_motion)
+           D3HUMAN_OT_swap_garment, D3HUMAN_OT_apply_motion, D3HUMAN_OT_bone_map,
+           D3HUMAN_OT_bone_map_from_bvh)

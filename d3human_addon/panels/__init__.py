@@ -164,7 +164,51 @@ class D3HUMAN_PT_cloth_swap(_ReconstructPanel, bpy.types.Panel):
         layout.operator("d3human.prepare_cloth", icon='MOD_CLOTH')
         layout.operator("d3human.swap_garment", icon='MOD_CLOTH')
         layout.operator("d3human.apply_motion", icon='ARMATURE_DATA')
+        _draw_bone_map(layout.box(), context.scene.d3human)
+
+
+def _draw_bone_map(layout, settings) -> None:
+    layout.label(text="BVH Bone Map", icon='GROUP_BONE')
+    if len(settings.bone_map):
+        row = layout.row()
+        row.template_list("D3HUMAN_UL_bone_map", "", settings, "bone_map", settings,
+                          "bone_map_index", rows=4)
+        col = row.column(align=True)
+        col.operator("d3human.bone_map", text="", icon='ADD').action = 'ADD'
+        col.operator("d3human.bone_map", text="", icon='REMOVE').action = 'REMOVE'
+    else:
+        layout.label(text="Default: CMU / Mixamo joint names")
+    row = layout.row(align=True)
+    row.operator("d3human.bone_map", text="Load Defaults").action = 'DEFAULTS'
+    row.operator("d3human.bone_map_from_bvh", icon='FILEBROWSER')
+
+
+def _bone_map_armature(context):
+    """The armature whose bones the map's targets are picked from: the active
+    reconstruction's (its armature or a mesh bound to it), else the scene's only one."""
+    from ..scene.build import ROLE
+
+    active = context.active_object
+    for obj in (active, active.parent if active is not None else None):
+        if obj is not None and obj.get(ROLE) == "armature":
+            return obj
+    rigs = [o for o in context.scene.objects if o.get(ROLE) == "armature"]
+    return rigs[0] if len(rigs) == 1 else None
+
+
+class D3HUMAN_UL_bone_map(bpy.types.UIList):
+    """BVH joint -> body bone rows; the bone is picked among the reconstruction's bones"""
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname,
+                  index=0):
+        row = layout.row(align=True)
+        row.prop(item, "source", text="", emboss=False, icon='BONE_DATA')
+        rig = _bone_map_armature(context)
+        if rig is not None:
+            row.prop_search(item, "target", rig.data, "bones", text="")
+        else:
+            row.prop(item, "target", text="")
 
 
 CLASSES = (D3HUMAN_PT_main, D3HUMAN_PT_input, D3HUMAN_PT_reconstruct, D3HUMAN_PT_result,
-           D3HUMAN_PT_cloth_swap)
+           D3HUMAN_PT_cloth_swap, D3HUMAN_UL_bone_map)

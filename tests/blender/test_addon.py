@@ -7,7 +7,8 @@ PANELS = ["D3HUMAN_PT_main", "D3HUMAN_PT_input", "D3HUMAN_PT_reconstruct",
           "D3HUMAN_PT_result", "D3HUMAN_PT_cloth_swap"]
 OPERATORS = ["install_dependencies", "check_environment", "validate_sequence", "import_video",
              "prepare_video", "import_part", "reconstruct", "cancel_reconstruction", "build_scene",
-             "prepare_cloth", "export", "swap_garment", "apply_motion"]
+             "prepare_cloth", "export", "swap_garment", "apply_motion", "bone_map",
+             "bone_map_from_bvh"]
 
 
 def operator_exists(name: str) -> bool:

@@ -191,17 +191,21 @@ def _any_corner(mask: np.ndarray) -> np.ndarray:
     return out
 
 
-def band_tets(sdf_lattice: np.ndarray, margin: float) -> np.ndarray:
+def band_tets(sdf_lattice: np.ndarray, margin: float,
+              extra: np.ndarray | None = None) -> np.ndarray:
     """Kuhn tetrahedra of the band: any corner within `margin` of the surface, or crossing it.
 
     Args:
         sdf_lattice: (nz, ny, nx) float32 signed distance at lattice points, metres.
         margin: band half-width in metres.
+        extra: (nz, ny, nx) bool lattice points that belong to the band too, or None.
     Returns:
         (T, 4) int64 flat lattice indices i + nx * (j + ny * k).
     """
     nz, ny, nx = sdf_lattice.shape
     near = np.abs(sdf_lattice) <= margin
+    if extra is not None:
+        near |= extra
     inside = sdf_lattice < 0
     # Cubes first, so the 6x larger per-tet arrays only exist for candidate cubes.
     keep_cube = _any_corner(near) | (_any_corner(inside) & _any_corner(~inside))
@@ -218,11 +222,13 @@ def band_tets(sdf_lattice: np.ndarray, margin: float) -> np.ndarray:
 
 def build_band_grid(sdf_fn: Callable, bbox_min, bbox_max, cell: float, margin: float, *,
                     cache_dir: str | os.PathLike | None = None, cache_key: str | None = None,
-                    use_cache: bool = True, torch_points: bool = False) -> TetGrid:
+                    use_cache: bool = True, torch_points: bool = False,
+                    grow: Callable | None = None) -> TetGrid:
     """A Kuhn tetrahedral grid confined to a narrow band around the zero level of `sdf_fn`.
 
     Keeps every tetrahedron with a corner within `margin` of the surface (|sdf| <= margin) or
-    whose corners straddle it; unused lattice points are dropped and the rest renumbered.
+    whose corners straddle it, or a corner that `grow` adds; unused lattice points are dropped
+    and the rest renumbered.
 
     Args:
         sdf_fn: callable, points (N, 3) float32 metres (numpy, or torch CPU when
@@ -238,6 +244,10 @@ def build_band_grid(sdf_fn: Callable, bbox_min, bbox_max, cell: float, margin: f
             hash of the sdf samples on the lattice.
         use_cache: False neither reads nor writes the cache.
         torch_points: pass torch tensors to `sdf_fn` instead of numpy arrays.
+        grow: None, or a callable (P, 3) float32 points, (P,) float32 sdf -> (P,) bool,
+            called once on the lattice points outside the band (sdf > margin): those it
+            keeps belong to the band too. Its answer is part of the cache key, so a grown
+            grid is found in the cache only after the sdf is sampled.
     Returns:
         TetGrid on the CPU, with `sdf` set to the sampled signed distance.
     Raises:
@@ -258,18 +268,22 @@ def build_band_grid(sdf_fn: Callable, bbox_min, bbox_max, cell: float, margin: f
               "bbox_min": bbox_min.tolist(), "bbox_max": bbox_max.tolist()}
     folder = Path(cache_dir if cache_dir is not None else DEFAULT_CACHE_DIR).expanduser()
     path = None
-    if use_cache and cache_key is not None:
-        path = folder / f"{_digest(params, cache_key.encode('utf-8'))}.npz"
+    key = None if cache_key is None else cache_key.encode("utf-8")
+    if use_cache and key is not None and grow is None:
+        path = folder / f"{_digest(params, key)}.npz"
         grid = _load_cached(path)
         if grid is not None:
             return grid
     sdf_lattice = sample_sdf_on_lattice(sdf_fn, bbox_min, cell, shape, torch_points)
-    if use_cache and cache_key is None:
-        path = folder / f"{_digest(params, sdf_lattice.tobytes())}.npz"
+    extra = None if grow is None else _grown(grow, sdf_lattice, bbox_min, cell, shape, margin)
+    if use_cache and path is None:
+        payload = (sdf_lattice.tobytes() if key is None else key) + \
+            (b"" if extra is None else b"grown" + np.packbits(extra).tobytes())
+        path = folder / f"{_digest(params, payload)}.npz"
         grid = _load_cached(path)
         if grid is not None:
             return grid
-    grid = _grid_from_lattice(sdf_lattice, bbox_min, cell, shape, margin)
+    grid = _grid_from_lattice(sdf_lattice, bbox_min, cell, shape, margin, extra)
     if path is not None:
         save_npz(path, verts=grid.verts.numpy(), tets=grid.tets.numpy(),
                  edges=grid.edges.numpy(), tet_edges=grid.tet_edges.numpy(),
@@ -277,9 +291,24 @@ def build_band_grid(sdf_fn: Callable, bbox_min, bbox_max, cell: float, margin: f
     return grid
 
 
+def _grown(grow: Callable, sdf_lattice: np.ndarray, bbox_min: np.ndarray, cell: float,
+           shape: np.ndarray, margin: float) -> np.ndarray:
+    """(nz, ny, nx) bool: the lattice points beyond the band that `grow` keeps."""
+    flat = sdf_lattice.reshape(-1)
+    candidates = np.flatnonzero(flat > margin)
+    keep = np.asarray(grow(_lattice_points(bbox_min, cell, shape, candidates),
+                           flat[candidates]), dtype=bool).reshape(-1)
+    if keep.shape[0] != len(candidates):
+        raise InputError(f"grow returned {keep.shape[0]} values for {len(candidates)} points")
+    extra = np.zeros(flat.shape[0], dtype=bool)
+    extra[candidates[keep]] = True
+    return extra.reshape(sdf_lattice.shape)
+
+
 def _grid_from_lattice(sdf_lattice: np.ndarray, bbox_min: np.ndarray, cell: float,
-                       shape: np.ndarray, margin: float) -> TetGrid:
-    lattice_tets = band_tets(sdf_lattice, margin)
+                       shape: np.ndarray, margin: float,
+                       extra: np.ndarray | None = None) -> TetGrid:
+    lattice_tets = band_tets(sdf_lattice, margin, extra)
     if len(lattice_tets) == 0:
         raise InputError(f"no tetrahedra within {margin} m of the sdf zero level inside the "
                          f"box {bbox_min.tolist()} + {(shape - 1) * cell}; check the sdf sign "

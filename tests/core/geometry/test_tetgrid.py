@@ -147,3 +147,26 @@ def test_from_tets_validates_and_moves():
         TetGrid.from_tets(np.zeros((4, 2)), [[0, 1, 2, 3]], 1.0)
     grid = TetGrid.from_tets(np.eye(4, 3), [[0, 1, 2, 3]], 1.0)
     assert grid.num_edges == 6 and grid.to("cpu").tet_edges.tolist() == [[0, 1, 2, 3, 4, 5]]
+
+
+def test_grow_adds_the_lattice_points_it_keeps_and_has_its_own_cache_entry(tmp_path):
+    sdf, args = sphere_sdf(), ([-0.5] * 3, [0.5] * 3, 0.05, 0.06)
+    plain = build_band_grid(sdf, *args, cache_dir=tmp_path, cache_key="sphere")
+    seen = []
+
+    def grow(points, values):  # beyond the band on the +x side only, up to 10 cm further
+        seen.append(values)
+        return (points[:, 0] > 0.1) & (values <= 0.16)
+
+    grown = build_band_grid(sdf, *args, cache_dir=tmp_path, cache_key="sphere", grow=grow)
+    assert (seen[0] > 0.06).all()                       # called on points beyond the band only
+    distance = sdf(grown.verts.numpy().astype(np.float64))
+    extra = grown.verts.numpy()[distance > 0.06 + 0.05 * 3 ** 0.5]   # not a band tet's corner
+    assert len(extra) > 0 and (extra[:, 0] > 0.1 - 0.05).all()
+    assert grown.num_verts > plain.num_verts
+    # The plain grid's cache entry is not the grown one's, in either order.
+    again = build_band_grid(sdf, *args, cache_dir=tmp_path, cache_key="sphere")
+    assert torch.equal(again.tets, plain.tets)
+    grown_again = build_band_grid(sdf, *args, cache_dir=tmp_path, cache_key="sphere", grow=grow)
+    assert torch.equal(grown_again.tets, grown.tets)
+    assert len(list(tmp_path.glob("*.npz"))) == 2

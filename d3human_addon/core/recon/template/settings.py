@@ -22,11 +22,17 @@ PROFILES_PATH = Path(__file__).with_name("profiles.toml")
 
 @dataclass(frozen=True)
 class GridSettings:
-    """cell, margin: metres. max_offset: per-vertex offset bound in cells."""
+    """cell, margin: metres. max_offset: per-vertex offset bound in cells. hull_*: the room
+    the person masks add beyond the margin (hull.py): reach in metres (0: none), vote a share
+    of frames, dilate in pixels at the working resolution, frames at most this many."""
 
     cell: float
     margin: float
     max_offset: float
+    hull_reach: float
+    hull_vote: float
+    hull_dilate: int
+    hull_frames: int
 
 
 @dataclass(frozen=True)
@@ -119,6 +125,10 @@ def _validate(s: TemplateSettings) -> None:
         (s.grid.cell > 0, "grid.cell must be positive"),
         (s.grid.margin >= 2 * s.grid.cell, "grid.margin must be at least two cells"),
         (0 <= s.grid.max_offset < 1, "grid.max_offset must be in [0, 1) cells"),
+        (s.grid.hull_reach >= 0, "grid.hull_reach must be >= 0 metres"),
+        (0 < s.grid.hull_vote <= 1, "grid.hull_vote must be in (0, 1]"),
+        (s.grid.hull_dilate >= 0 and s.grid.hull_frames >= 1,
+         "grid.hull_dilate must be >= 0 pixels and grid.hull_frames at least 1"),
         (0 < s.optim.lr_decay <= 1, "optim.lr_decay must be in (0, 1]"),
         (s.optim.hmsdf_clamp > 0, "optim.hmsdf_clamp must be positive"),
         (0 <= s.optim.hmsdf_start < 1, "optim.hmsdf_start must be in [0, 1)"),

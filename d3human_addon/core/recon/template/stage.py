@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ...body.lbs import linear_blend_skinning
+from ...body.lbs import linear_blend_skinning, sparse_skin_weights
 from ...body.skin_transfer import transfer_skin_weights
 from ...errors import OptimizationError
 from ...geometry.sdf import MeshSDF
@@ -29,7 +29,8 @@ from ..shared.reports import LossHistory, preview_frames, stage_timings, write_l
 from ..shared.targets import SequenceInput
 from . import losses as L
 from .extract import FittedBody, extract_templates
-from .field import ClothedField, silhouette
+from .field import SKIN_TOP_K, ClothedField, silhouette
+from .hull import dilate_masks, silhouette_hull
 from .outputs import (Rig, RunRecord, write_frames, write_overlays, write_template_record,
                       write_templates)
 from .settings import TemplateSettings
@@ -86,20 +87,45 @@ class TemplateStage(OptimizedStage):
         verts, _ = self.body.canonical(shape)
         verts = verts.detach().cpu().numpy()
         faces = self.body.shell_faces().cpu().numpy()
+        weights = self.body.skinning_weights().detach().cpu()
         self.body_sdf = MeshSDF(verts, faces)
-        band = g.margin + 2 * g.cell
-        pad = band
+        band = g.margin + g.hull_reach + 2 * g.cell
         key = hashlib.sha256(np.ascontiguousarray(verts, np.float32).tobytes()
                              + faces.tobytes()).hexdigest()
-        grid = build_band_grid(lambda p: self.body_sdf(p, band=band), verts.min(0) - pad,
-                               verts.max(0) + pad, g.cell, g.margin,
+        grow = None
+        if g.hull_reach > 0:
+            def grow(points, sdf):
+                near = sdf <= g.margin + g.hull_reach
+                keep = np.zeros(len(points), dtype=bool)
+                keep[near] = self._in_hull(points[near], verts, faces, weights)
+                return keep
+
+        grid = build_band_grid(lambda p: self.body_sdf(p, band=band), verts.min(0) - band,
+                               verts.max(0) + band, g.cell, g.margin,
                                cache_dir=None if self.cache_dir is None
                                else Path(self.cache_dir) / "tetgrids",
-                               cache_key=f"{self.body.name}-bodysdf-{key}")
+                               cache_key=f"{self.body.name}-bodysdf-{key}", grow=grow)
+        # How much room the masks added: vertices beyond every band tet's corners.
+        self.grid_stats = {"tet_vertices": grid.num_verts, "tets": grid.num_tets,
+                           "hull_vertices": int((grid.sdf > g.margin + g.cell * 3 ** 0.5).sum())}
         # Nearest body point, unsmoothed: the grid is a volume, not a surface to smooth over.
-        skin = transfer_skin_weights(grid.verts, None, verts, faces,
-                                     self.body.skinning_weights().detach().cpu(), smoothing=0)
+        skin = transfer_skin_weights(grid.verts, None, verts, faces, weights, smoothing=0)
         return grid.to(self.device), skin.to(self.device)
+
+    @torch.no_grad()
+    def _in_hull(self, points: np.ndarray, verts, faces, weights) -> np.ndarray:
+        """hull.silhouette_hull of canonical `points` under the input motion (no residuals
+        yet), skinned like their nearest body point, on up to `hull_frames` frames."""
+        g = self.settings.grid
+        n = self.targets.frames
+        frames = torch.linspace(0, n - 1, min(n, g.hull_frames)).round().long().unique()
+        skin = transfer_skin_weights(points, None, verts, faces, weights, smoothing=0)
+        idx, w = sparse_skin_weights(skin, SKIN_TOP_K)
+        transforms = self.refiner.bone_transforms(frames.to(self.device)).cpu()
+        inside = dilate_masks(self.targets.person[frames.to(self.device)].cpu(), g.hull_dilate)
+        return silhouette_hull(torch.from_numpy(points), idx, w, transforms,
+                               self.targets.camera[frames.to(self.device)].to("cpu"), inside,
+                               g.hull_vote)
 
     def _param_groups(self) -> list[dict]:
         o = self.settings.optim
@@ -119,7 +145,7 @@ class TemplateStage(OptimizedStage):
         transforms = self.refiner.bone_transforms(frames)
         canon, _ = self.body.canonical(self.refiner.shape())
         posed = self.body.skin(canon, self.body.skinning_weights(), transforms)
-        pixels = self.targets.camera.world_to_pixels(posed)            # (N, V, 2)
+        pixels = self.targets.camera[frames.to(self.device)].world_to_pixels(posed)  # (N, V, 2)
         H, W = self.targets.size
         u = pixels[..., 0].round().long()
         v = pixels[..., 1].round().long()
@@ -256,7 +282,7 @@ class TemplateStage(OptimizedStage):
         write_template_record(result_dir, RunRecord(
             sequence=self.seq.path, body_model=self.body.name, frames=self.targets.frames,
             device=str(self.device), config=self.settings.to_dict(), timings=timings,
-            final_losses=self.losses.final()), templates.stats)
+            final_losses=self.losses.final()), dict(templates.stats, grid=self.grid_stats))
 
     def _fitted_body(self) -> FittedBody:
         """The body model at the refined shape; its SDF is the grid's unless the shape moved."""
