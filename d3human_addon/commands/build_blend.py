@@ -16,6 +16,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--name", default="reconstruction", help="collection name")
     parser.add_argument("--texture-size", type=int, default=1024,
                         help="albedo texture size baked from the input frames (0: none)")
+    parser.add_argument("--detail", choices=("auto", "shape-keys", "mesh-cache"),
+                        default="auto", help="the per-frame detail as shape keys (kept by "
+                        "glTF and FBX) or a Mesh Cache reading a PC2 file; auto: shape keys "
+                        "up to 300 frames")
 
 
 def run(args) -> int:
@@ -35,10 +39,10 @@ def run(args) -> int:
         raise InputError(f"{out}: the output must end in .blend")
     result = load_result(args.result)
     bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
-    cache_dir = out.parent / (out.stem + "_cache")
-    cache_dir.mkdir(parents=True, exist_ok=True)
-    build_scene(result, name=args.name, cache_dir=str(cache_dir),
-                texture_size=args.texture_size, blend_path=str(out))
+    # Textures and detail caches go beside the .blend (<out name>_d3human/<name>/), the
+    # result folder is only read; saving makes their paths relative ('//').
+    build_scene(result, name=args.name, texture_size=args.texture_size, blend_path=str(out),
+                shape_keys={"auto": None, "shape-keys": True, "mesh-cache": False}[args.detail])
     with atomic_path(out) as tmp:
         bpy.ops.wm.save_as_mainfile(filepath=str(tmp), check_existing=False, copy=True)
         backup = Path(str(tmp) + "1")  # Blender backs up the (empty) temp file it replaced

@@ -46,7 +46,8 @@ def apply_event(settings, event, on_done=None) -> None:
         settings.job_status = "done" + (f": {event.message}" if event.message else "")
         (on_done or _result_done)(settings, event)
     elif event.kind == "cancelled":
-        settings.job_status = "cancelled (checkpoint kept; Resume continues)"
+        settings.job_status = ("cancelled: nothing was built" if settings.job_stage == "build"
+                               else "cancelled (checkpoint kept; Resume continues)")
     elif event.kind == "error":
         settings.job_status = "error"
         settings.job_error = event.message.splitlines()[0] if event.message else "error"

@@ -36,33 +36,104 @@ class _NeedsReconstruction(HardenedOperator):
 
 
 class D3HUMAN_OT_build_scene(HardenedOperator):
-    """Build the rigged, animated body and garments of the result folder in this scene"""
+    """Build the rigged, animated body and garments of the result folder in this scene
+    (texture baking runs in the background: progress and Cancel in the Result panel)"""
 
     bl_idname = "d3human.build_scene"
     bl_label = "Build Scene"
     bl_options = {'REGISTER', 'UNDO'}
 
+    detail: EnumProperty(name="Per-Frame Detail", default='AUTO', items=[
+        ('AUTO', "Automatic", "Shape keys up to 300 frames, a Mesh Cache beyond"),
+        ('SHAPE_KEYS', "Shape Keys", "One shape key per frame: glTF and FBX exports keep "
+         "the detail"),
+        ('MESH_CACHE', "Mesh Cache", "A Mesh Cache modifier reading a PC2 file beside the "
+         ".blend: any length, a small .blend, but only Alembic exports keep it")])
+
     @classmethod
     def poll(cls, context):
+        from .reconstruct import running_job
+
+        if running_job() is not None:
+            cls.poll_message_set("A job is already running")
+            return False
         if not context.scene.d3human.result_dir:
             cls.poll_message_set("Set the result folder first")
             return False
         return True
 
+    @staticmethod
+    def cache_dir(name: str) -> str:
+        """Beside the saved .blend, else a new folder among the add-on's user files."""
+        import os
+        import time
+
+        from ..scene.build import cache_folder
+        from .base import _user_folder
+
+        return cache_folder(name) or os.path.join(
+            _user_folder(), "unsaved_builds", f"{name}-{time.strftime('%Y%m%d-%H%M%S')}")
+
+    @staticmethod
+    def finish_build(job, scene, saved: bool) -> None:
+        """The objects of a finished `BuildJob` in `scene`, and the panel's status line."""
+        from ..scene.build import create_objects
+
+        if bpy.context.object is not None and bpy.context.object.mode != 'OBJECT':
+            bpy.ops.object.mode_set(mode='OBJECT')
+        built = create_objects(job.prepared, scene=scene)
+        if scene.view_layers[0].objects.get(built.body.name) is not None:
+            bpy.context.view_layer.objects.active = built.body
+        detail = "shape keys" if job.prepared.shape_keys else "a Mesh Cache"
+        where = "" if saved else (f"; textures and caches in {job.cache_dir} (save the "
+                                  ".blend before building to keep them beside it)")
+        scene.d3human.job_status = (
+            f"built '{built.collection.name}': body, {len(built.garments)} garment "
+            f"piece(s), {job.prepared.result.frames} frames, detail as {detail}{where}")
+
     def run(self, context):
         import os
 
-        from ..core.io.result import load_result
-        from ..scene.build import build_scene
+        from ..scene.build_job import STAGE, BuildJob
+        from ..scene.objects import unique_collection_name
+        from .reconstruct import running_job, start_job
 
-        path = bpy.path.abspath(context.scene.d3human.result_dir)
-        result = load_result(path)
-        name = os.path.basename(os.path.normpath(path)) or "reconstruction"
-        built = build_scene(result, name=name,
-                            texture_size=int(context.scene.d3human.texture_size))
-        context.view_layer.objects.active = built.body
-        self.report({'INFO'}, f"Built '{built.collection.name}': body, "
-                              f"{len(built.garments)} garment piece(s), {result.frames} frames")
+        path = os.path.abspath(bpy.path.abspath(context.scene.d3human.result_dir))
+        name = unique_collection_name(os.path.basename(os.path.normpath(path))
+                                      or "reconstruction")
+        saved = bool(bpy.data.filepath)
+        job = BuildJob(path, name, self.cache_dir(name),
+                       int(context.scene.d3human.texture_size),
+                       {'AUTO': None, 'SHAPE_KEYS': True, 'MESH_CACHE': False}[self.detail],
+                       unwrap_in_subprocesses=not bpy.app.background)
+        scene, finish_build = context.scene, type(self).finish_build
+
+        def finish(settings, event):
+            """On the main thread once the job is done: the objects, then the report."""
+            if bpy.app.background:
+                return finish_build(job, scene, saved)
+            # A timer has no window in its context (operators such as mode_set need one)
+            # and no operator to report to: errors go to the panel and the log.
+            windows = list(bpy.context.window_manager.windows)
+            window = next((w for w in windows if w.scene == scene), windows[0])
+            try:
+                with bpy.context.temp_override(window=window):
+                    finish_build(job, scene, saved)
+                    bpy.ops.ed.undo_push(message="Build Scene")  # after the objects
+            except Exception as exc:  # noqa: BLE001 - every failure must reach the user
+                from .base import _log_traceback
+
+                where = _log_traceback()
+                settings.job_status = "error"
+                settings.job_error = str(exc) + (f" (details in {where})" if where else "")
+
+        scene.d3human.job_stage = STAGE  # the Result panel shows this job from the start
+        start_job(job, scene, on_done=finish)
+        if running_job() is job:
+            self.report({'INFO'}, f"Building '{name}' in the background (progress in the "
+                                  "Result panel)")
+        else:  # under blender -b it ran at once
+            self.report({'INFO'}, scene.d3human.job_status.replace("built", "Built", 1))
         return {'FINISHED'}
 
 

@@ -132,7 +132,7 @@ class D3HUMAN_PT_reconstruct(_ReconstructPanel, bpy.types.Panel):
         row.operator("d3human.reconstruct", text="Resume" if resumable else "Reconstruct",
                      icon='PLAY')
         row.operator("d3human.cancel_reconstruction", icon='CANCEL')
-        if settings.job_stage != "prepare":
+        if settings.job_stage not in ("prepare", "build"):  # shown in their own panels
             _draw_job(layout, settings)
         image = bpy.data.images.get(os.path.basename(settings.job_preview)) \
             if settings.job_preview else None
@@ -150,6 +150,8 @@ class D3HUMAN_PT_result(_ReconstructPanel, bpy.types.Panel):
         layout.prop(context.scene.d3human, "result_dir")
         layout.prop(context.scene.d3human, "texture_size")
         layout.operator("d3human.build_scene", icon='OUTLINER_OB_ARMATURE')
+        if context.scene.d3human.job_stage == "build":
+            _draw_job(layout, context.scene.d3human, with_cancel=True)
         layout.operator("d3human.export", icon='EXPORT')
 
 

@@ -1,18 +1,21 @@
 """Build the rigged, animated reconstruction in the current Blender file.
 
-result folder -> core.io.result.load_result -> this module -> objects in a collection:
-one armature, the body, one object per garment component, the input camera.
+result folder -> core.io.result.load_result -> scene.build_job.prepare_build (textures,
+detail caches; no bpy, so it can run in a worker thread) -> `create_objects` here: in a
+collection, one armature, the body, one object per garment component, the input camera.
 """
 
 from __future__ import annotations
 
 import os
+import tempfile
 from dataclasses import dataclass, field
 
 import bpy
 import numpy as np
 
 from . import armature, camera, materials, objects
+from .build_job import garment_components  # noqa: F401 - part of this module's API
 
 CLOTH_COLOR = (0.45, 0.3, 0.75, 1.0)
 BODY_COLOR = (0.85, 0.64, 0.5, 1.0)
@@ -94,33 +97,6 @@ def _flat_material(name: str, color) -> bpy.types.Material:
     return material
 
 
-def garment_components(faces: np.ndarray) -> list[np.ndarray]:
-    """Face indices of each connected piece of the garment (e.g. shirt and shorts), largest
-    first."""
-    from ..core.geometry.regions import connected_components
-
-    count, labels = connected_components(faces)
-    pieces = [np.flatnonzero(labels == c) for c in range(count)]
-    return sorted(pieces, key=len, reverse=True)
-
-
-def _skinned_object(name, verts, faces, weights, detail, result, rig, collection,
-                    material, cache_dir, loop_uvs=None):
-    obj = objects.mesh_object(name, verts, faces, collection)
-    objects.set_vertex_groups(obj, result.bone_names, weights)
-    armature.bind_to_armature(obj, rig)
-    materials.assign_material(obj, material)
-    if loop_uvs is not None:
-        materials.set_uvs(obj, loop_uvs)
-    if detail is not None:
-        from ..core.io.pc2 import write_pc2
-
-        path = os.path.join(cache_dir, f"{name}.pc2")
-        write_pc2(path, verts[None] + detail)
-        objects.add_mesh_cache(obj, path)
-    return obj
-
-
 def add_swapped_garment(collection, swapped, result_b, name: str):
     """A garment (a `core.body.garment_swap.SwappedGarment`) bound to the armature of the
     reconstruction in `collection`; it animates with it and can be simulated."""
@@ -133,64 +109,69 @@ def add_swapped_garment(collection, swapped, result_b, name: str):
     return obj
 
 
-def _materials(result, name: str, cache_dir: str, texture_size: int):
-    """(body material, cloth material, body loop UVs, cloth loop UVs): image textures baked
-    from the input frames when the sequence is available, flat colours otherwise."""
-    from ..core.render.texture import bake_result_textures
+def cache_folder(name: str, blend_path: str | None = None) -> str | None:
+    """Where the textures and detail caches of collection `name` go: a folder beside the
+    .blend at `blend_path` (default: the open one), `<blend name>_d3human/<name>`; None
+    while the .blend has no place yet."""
+    blend_path = blend_path or bpy.data.filepath
+    if not blend_path:
+        return None
+    folder, stem = os.path.split(os.path.abspath(blend_path))
+    return os.path.join(folder, os.path.splitext(stem)[0] + "_d3human", name)
 
-    baked = bake_result_textures(result, texture_size) if texture_size else {}
-    out = []
+
+def _stored_path(path: str, relative: bool) -> str:
+    """`path` relative to the open .blend ('//...') when asked and possible."""
+    if relative:
+        try:
+            return bpy.path.relpath(path)
+        except ValueError:  # another drive (Windows)
+            pass
+    return path
+
+
+def create_objects(prepared, with_camera: bool = True, blend_path: str | None = None,
+                   scene=None) -> BuiltScene:
+    """The Blender objects of a `scene.build_job.PreparedBuild`, in a new collection of
+    `scene` (default: the current one) named as it was prepared (on the main thread: it
+    is all bpy). Texture and Mesh Cache paths are stored relative to the open .blend
+    ('//') when it is saved and is the one meant (`blend_path` None or the open file);
+    saving an unsaved .blend makes them relative too."""
+    result = prepared.result
+    scene = scene or bpy.context.scene
+    relative = bool(bpy.data.filepath) and (
+        blend_path is None or os.path.abspath(blend_path) == os.path.abspath(bpy.data.filepath))
+    collection = objects.new_collection(prepared.name, scene.collection)
+    name = collection.name
+    mats = {}
     for part, color in (("body", BODY_COLOR), ("cloth", CLOTH_COLOR)):
-        if part not in baked:
-            out.append((_flat_material(f"d3human_{part}", color), None))
-            continue
-        import cv2
-
-        from ..core.io.atomic import write_bytes
-
-        path = os.path.join(cache_dir, f"{name}_{part}_albedo.png")
-        _, png = cv2.imencode(".png", cv2.cvtColor(baked[part].image, cv2.COLOR_RGB2BGR))
-        write_bytes(path, png.tobytes())
-        out.append((materials.image_material(f"{name}_{part}", path),
-                    baked[part].loop_uvs))
-    (body_material, body_uvs), (cloth_material, cloth_uvs) = out
-    return body_material, cloth_material, body_uvs, cloth_uvs
-
-
-def build_scene(result, name: str = "reconstruction", cache_dir: str | None = None,
-                with_camera: bool = True, texture_size: int = 1024,
-                blend_path: str | None = None) -> BuiltScene:
-    """Objects for a `core.io.result.ResultFolder`, in a new collection (a rebuild makes
-    `name.001` beside the first, leaving it as it was). PC2 detail caches and baked
-    textures go to `cache_dir` (default: the result folder). Frame k of the sequence is
-    Blender frame k. `texture_size` 0 skips texture baking. `blend_path`: where the .blend will
-    be saved (default: the open one), for the collection's relative result path."""
-    scene = bpy.context.scene
-    cache_dir = cache_dir or str(result.path)
-    collection = objects.new_collection(name)
-    name = collection.name  # a rebuild gets name.001: its objects and caches follow it
-    body_material, cloth_material, body_uvs, cloth_uvs = _materials(
-        result, name, cache_dir, texture_size)
+        path = prepared.textures.get(part)
+        mats[part] = _flat_material(f"d3human_{part}", color) if path is None else \
+            materials.image_material(f"{name}_{part}", _stored_path(path, relative))
     rig = armature.build_armature(f"{name}_armature", result.bone_names, result.parents,
                                   result.rest_joints, collection)
     armature.animate_armature(rig, result.bone_names, result.parents,
                               result.bone_transforms, name=f"{name}_motion")
-    body = _skinned_object(f"{name}_body", result.body_verts, result.body_faces,
-                           result.body_weights, result.body_detail, result, rig, collection,
-                           body_material, cache_dir, body_uvs)
-    built = BuiltScene(collection, rig, body)
-    rig[ROLE], body[ROLE] = "armature", "body"
+    rig[ROLE] = "armature"
+    built = BuiltScene(collection, rig, None)
+    for mesh in prepared.meshes:
+        obj = objects.mesh_object(mesh.name.replace(prepared.name, name, 1), mesh.verts,
+                                  mesh.faces, collection)
+        objects.set_vertex_groups(obj, result.bone_names, mesh.weights)
+        armature.bind_to_armature(obj, rig)
+        materials.assign_material(obj, mats[mesh.part])
+        if mesh.loop_uvs is not None:
+            materials.set_uvs(obj, mesh.loop_uvs)
+        if mesh.detail is not None:
+            objects.add_detail_shape_keys(obj, mesh.detail)
+        elif mesh.pc2_path is not None:
+            objects.add_mesh_cache(obj, _stored_path(mesh.pc2_path, relative))
+        obj[ROLE] = mesh.role
+        if mesh.role == "body":
+            built.body = obj
+        else:
+            built.garments.append(obj)
     record_result_path(collection, str(result.path), blend_path)
-    for k, piece in enumerate(garment_components(result.cloth_faces)):
-        used, local = np.unique(result.cloth_faces[piece], return_inverse=True)
-        detail = None if result.cloth_detail is None else result.cloth_detail[:, used]
-        uvs = None if cloth_uvs is None else \
-            cloth_uvs.reshape(-1, 3, 2)[piece].reshape(-1, 2)
-        built.garments.append(_skinned_object(
-            f"{name}_garment_{k}", result.cloth_verts[used], local.reshape(-1, 3),
-            result.cloth_weights[used], detail, result, rig, collection, cloth_material,
-            cache_dir, uvs))
-        built.garments[-1][ROLE] = "garment"
     scene.frame_start, scene.frame_end = 0, result.frames - 1
     scene.render.fps = max(1, int(round(result.fps)))
     scene.render.fps_base = scene.render.fps / result.fps
@@ -198,6 +179,34 @@ def build_scene(result, name: str = "reconstruction", cache_dir: str | None = No
         built.camera = _camera(result, name, collection)
         built.camera[ROLE] = "camera"
     return built
+
+
+def build_scene(result, name: str = "reconstruction", cache_dir: str | None = None,
+                with_camera: bool = True, texture_size: int = 1024,
+                blend_path: str | None = None, shape_keys: bool | None = None
+                ) -> BuiltScene:
+    """Objects for a `core.io.result.ResultFolder`, in a new collection (a rebuild makes
+    `name.001` beside the first, leaving it as it was), all in the calling thread (the
+    Build Scene operator runs the slow half as a `scene.build_job.BuildJob`).
+
+    Args:
+        cache_dir: where the baked textures and PC2 detail caches go; default
+            `cache_folder` (beside the .blend), or a new temporary folder while the
+            .blend has no place. Nothing is written into the result folder.
+        texture_size: albedo texture size; 0 skips texture baking.
+        blend_path: where the .blend will be saved (default: the open one), for the
+            cache folder and the collection's relative result path.
+        shape_keys: the per-frame detail as shape keys rather than a Mesh Cache (see
+            `scene.build_job`); None: shape keys up to SHAPE_KEY_MAX_FRAMES frames.
+    Frame k of the sequence is Blender frame k.
+    """
+    from .build_job import prepare_build
+
+    name = objects.unique_collection_name(name)
+    if cache_dir is None:
+        cache_dir = cache_folder(name, blend_path) or tempfile.mkdtemp(prefix="d3human-build-")
+    prepared = prepare_build(result, name, cache_dir, texture_size, shape_keys)
+    return create_objects(prepared, with_camera, blend_path)
 
 
 def _camera(result, name, collection):

@@ -18,10 +18,13 @@ def _select_only(objects) -> None:
 
 
 def export_glb(path: str, objects) -> None:
-    """Rigged, animated avatar as .glb (textures packed inside)."""
+    """Rigged, animated avatar as .glb (textures packed inside). The active actions (the
+    armature's and the per-frame detail shape keys') merge into one animation, so a
+    player runs the detail with the motion."""
     _select_only(objects)
     bpy.ops.export_scene.gltf(filepath=path, export_format='GLB', use_selection=True,
                               export_animations=True, export_skins=True,
+                              export_animation_mode='ACTIVE_ACTIONS',
                               export_image_format='AUTO', export_apply=False)
 
 

@@ -27,6 +27,7 @@ def image_material(name: str, image_path: str) -> bpy.types.Material:
     bsdf.inputs["Roughness"].default_value = 0.8
     texture = nodes.new('ShaderNodeTexImage')
     texture.image = bpy.data.images.load(image_path, check_existing=True)
+    texture.image.reload()  # a rebuild may have rewritten the file an image already shows
     texture.location = (bsdf.location.x - 350, bsdf.location.y)
     material.node_tree.links.new(texture.outputs["Color"], bsdf.inputs["Base Color"])
     return material

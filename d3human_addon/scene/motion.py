@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
-from . import armature
+from . import armature, objects
 
 
 @dataclass
@@ -92,21 +92,16 @@ def remove_imported(rig, actions) -> None:
 
 def apply_transforms(parts: dict, bone_names: list[str], parents, transforms: np.ndarray,
                      name: str) -> list[str]:
-    """Replace the reconstruction's action. Per-frame detail caches belong to the old
-    motion's frames, so they are removed (the rest-pose templates are kept); returns the
-    names of the objects that had one."""
+    """Replace the reconstruction's action. Per-frame detail (Mesh Cache or shape keys)
+    belongs to the old motion's frames, so it is removed (the rest-pose templates are
+    kept); returns the names of the objects that had some."""
     rig = parts["armature"]
     old = rig.animation_data.action if rig.animation_data else None
     armature.animate_armature(rig, bone_names, parents, transforms, name=name)
     if old is not None and old.users == 0:
         bpy.data.actions.remove(old)
-    removed = []
-    for obj in [parts["body"], *parts["garments"]]:
-        caches = [m for m in obj.modifiers if m.type == 'MESH_CACHE']
-        for modifier in caches:
-            obj.modifiers.remove(modifier)
-        if caches:
-            removed.append(obj.name)
+    removed = [obj.name for obj in [parts["body"], *parts["garments"]]
+               if objects.remove_detail(obj)]
     scene = bpy.context.scene
     scene.frame_start, scene.frame_end = 0, len(transforms) - 1
     return removed

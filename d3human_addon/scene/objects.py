@@ -93,3 +93,76 @@ def add_mesh_cache(obj: bpy.types.Object, pc2_path: str, first_frame: int = 0):
     modifier.interpolation = 'NONE'
     obj.modifiers.move(len(obj.modifiers) - 1, 0)
     return modifier
+
+
+# Names of the per-frame detail shape keys: DETAIL_KEY_PREFIX + the frame, e.g. detail_0007.
+DETAIL_KEY_PREFIX = "detail_"
+
+
+def add_detail_shape_keys(obj: bpy.types.Object, offsets: np.ndarray, first_frame: int = 0):
+    """Per-frame detail as shape keys: a Basis (the mesh as it is) and key k = Basis +
+    offsets[k] ((N, V, 3) float, metres), whose value is 1 on Blender frame
+    `first_frame + k` and 0 on the frames next to it (constant interpolation), so exactly
+    one applies at a time. Shape keys come before every modifier: the armature skins the
+    detailed rest shape, as with `add_mesh_cache`. Returns the action."""
+    offsets = np.asarray(offsets, dtype=np.float64)
+    count = len(obj.data.vertices)
+    rest = np.empty(count * 3, dtype=np.float64)
+    obj.data.vertices.foreach_get("co", rest)
+    if obj.data.shape_keys is None:
+        obj.shape_key_add(name="Basis", from_mix=False)
+    key = obj.data.shape_keys
+    key.use_relative = True
+    for k, offset in enumerate(offsets):
+        block = obj.shape_key_add(name=f"{DETAIL_KEY_PREFIX}{k:04d}", from_mix=False)
+        block.data.foreach_set("co", (rest + offset.ravel()).astype(np.float32))
+    action = bpy.data.actions.new(f"{obj.name}_detail")
+    slot = action.slots.new(id_type='KEY', name=key.name)
+    channelbag = action.layers.new("detail").strips.new(type='KEYFRAME').channelbag(
+        slot, ensure=True)
+    constant = bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items[
+        "CONSTANT"].value
+    for k in range(len(offsets)):
+        frames = np.array([f for f in (k - 1, k, k + 1) if 0 <= f < len(offsets)])
+        values = (frames == k).astype(np.float64)
+        curve = channelbag.fcurves.new(
+            f'key_blocks["{DETAIL_KEY_PREFIX}{k:04d}"].value', group_name="detail")
+        curve.keyframe_points.add(len(frames))
+        curve.keyframe_points.foreach_set("co", np.stack(
+            [frames + first_frame, values], axis=1).astype(np.float32).ravel())
+        curve.keyframe_points.foreach_set("interpolation",
+                                          np.full(len(frames), constant, np.int32))
+        curve.update()
+    key.animation_data_create()
+    key.animation_data.action = action
+    key.animation_data.action_slot = slot
+    return action
+
+
+def remove_detail(obj: bpy.types.Object) -> bool:
+    """Remove the per-frame detail `add_mesh_cache` or `add_detail_shape_keys` gave the
+    object (other shape keys stay); True when it had some. An action left without users
+    is dropped when the .blend is saved, as for any Blender data."""
+    caches = [m for m in obj.modifiers if m.type == 'MESH_CACHE']
+    for modifier in caches:
+        obj.modifiers.remove(modifier)
+    key = obj.data.shape_keys
+    blocks = [] if key is None else [b for b in key.key_blocks
+                                     if b.name.startswith(DETAIL_KEY_PREFIX)]
+    if blocks and len(blocks) == len(key.key_blocks) - 1:  # only the Basis would be left
+        obj.shape_key_clear()  # its action is left unused, as Blender leaves it
+    else:
+        for block in blocks:
+            obj.shape_key_remove(block)
+    return bool(caches or blocks)
+
+
+def unique_collection_name(name: str) -> str:
+    """`name`, or the first of name.001, name.002, ... no collection has yet: the name
+    `new_collection` will get, known before anything is made."""
+    if name not in bpy.data.collections:
+        return name
+    number = 1
+    while f"{name}.{number:03d}" in bpy.data.collections:
+        number += 1
+    return f"{name}.{number:03d}"

@@ -36,7 +36,8 @@ def world_verts(obj):
 
 
 def test_built_scene_matches_the_result_folder(clean_scene, gt_result, tmp_path):
-    built = build_scene(gt_result, name="gt", cache_dir=str(tmp_path), texture_size=256)
+    built = build_scene(gt_result, name="gt", cache_dir=str(tmp_path), texture_size=256,
+                        shape_keys=False)
     result = gt_result
     scene = clean_scene
     assert (scene.frame_start, scene.frame_end) == (0, FRAMES - 1)
@@ -97,7 +98,9 @@ def test_build_blend_command_writes_a_blend_and_preview(gt_result, tmp_path):
                      str(preview), "--texture-size", "128"]) == 0
     assert out.stat().st_size > 100_000 and preview.stat().st_size > 1000
     assert not list(tmp_path.glob(".*"))  # no temporary file left behind
-    assert (tmp_path / "scene_cache" / "reconstruction_body.pc2").exists()
+    # Textures and caches beside the .blend, under the collection's name.
+    assert (tmp_path / "scene_d3human" / "reconstruction" /
+            "reconstruction_body_albedo.png").exists()
 
 
 def test_operators_build_prepare_cloth_and_export(addon_module, clean_scene, gt_result,

@@ -9,6 +9,10 @@ under the garment) are filled from their neighbours.
 
 from __future__ import annotations
 
+import logging
+import os
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,6 +24,7 @@ from .rasterizer import get_rasterizer
 from .shading import rasterize_mesh, vertex_normals
 
 DEPTH_TOLERANCE_M = 0.01
+_log = logging.getLogger("d3human")
 
 
 @dataclass(frozen=True)
@@ -37,11 +42,84 @@ def unwrap(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(F*3, 2) per-corner UVs of the mesh's faces (xatlas keeps face and corner order)."""
     import xatlas
 
-    vmapping, indices, uvs = xatlas.parametrize(np.asarray(verts, np.float32),
-                                                np.asarray(faces, np.uint32))
+    return _corner_uvs(*xatlas.parametrize(np.asarray(verts, np.float32),
+                                           np.asarray(faces, np.uint32)), faces)
+
+
+def _corner_uvs(vmapping, indices, uvs, faces) -> np.ndarray:
     if not np.array_equal(vmapping[indices], faces):
         raise RuntimeError("xatlas reordered the faces; per-corner UVs would be wrong")
     return uvs[indices].reshape(-1, 2).astype(np.float32)
+
+
+# What a child process runs for `unwrap_in_subprocesses`: the parent's import path first,
+# then xatlas on mesh.npz into uvs.npz, both in the folder named by argv[1].
+_UNWRAP_CHILD = """
+import sys
+sys.path[:0] = sys.argv[2:]
+import numpy as np, xatlas
+with np.load(sys.argv[1] + "/mesh.npz") as mesh:
+    vmapping, indices, uvs = xatlas.parametrize(mesh["verts"], mesh["faces"])
+np.savez(sys.argv[1] + "/uvs.npz", vmapping=vmapping, indices=indices, uvs=uvs)
+"""
+
+
+def unwrap_in_subprocesses(meshes: list[tuple[np.ndarray, np.ndarray]],
+                           cancelled: Callable[[], bool] | None = None,
+                           poll_s: float = 0.05) -> list[np.ndarray]:
+    """`unwrap` of each (verts, faces), each in a child Python process, all at once.
+
+    xatlas holds the GIL for seconds per mesh: in a thread of Blender's Python that stalls
+    the interface, and it cannot be interrupted. Children run side by side and are killed
+    as soon as `cancelled()` is true (then `core.tasks.Cancelled` is raised). Where a child
+    cannot run (no interpreter to start, or it fails), that mesh is unwrapped here.
+    """
+    import subprocess
+    import sys
+    import tempfile
+
+    from ..tasks import Cancelled
+
+    with tempfile.TemporaryDirectory(prefix="d3human-unwrap-") as tmp:
+        children = []
+        for k, (verts, faces) in enumerate(meshes):
+            folder = os.path.join(tmp, str(k))
+            os.mkdir(folder)
+            np.savez(os.path.join(folder, "mesh.npz"), verts=np.asarray(verts, np.float32),
+                     faces=np.asarray(faces, np.uint32))
+            try:
+                with open(os.path.join(folder, "stderr.txt"), "wb") as err:
+                    children.append(subprocess.Popen(
+                        [sys.executable, "-c", _UNWRAP_CHILD, folder, *sys.path],
+                        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err))
+            except OSError as exc:
+                _log.warning("cannot start a process to unwrap in (%s): unwrapping here", exc)
+                children.append(None)
+        try:
+            while any(c is not None and c.poll() is None for c in children):
+                if cancelled is not None and cancelled():
+                    raise Cancelled("cancelled while unwrapping UVs")
+                time.sleep(poll_s)
+        finally:
+            for child in children:
+                if child is not None and child.poll() is None:
+                    child.kill()
+                    child.wait()
+        out = []
+        for k, (child, (verts, faces)) in enumerate(zip(children, meshes)):
+            folder = os.path.join(tmp, str(k))
+            if child is not None and child.returncode == 0:
+                with np.load(os.path.join(folder, "uvs.npz")) as got:
+                    out.append(_corner_uvs(got["vmapping"], got["indices"], got["uvs"],
+                                           faces))
+                continue
+            if child is not None:
+                with open(os.path.join(folder, "stderr.txt"), "rb") as err:
+                    tail = err.read().decode("utf-8", "replace").strip().splitlines()
+                _log.warning("unwrapping in a child process failed (%s): unwrapping here",
+                             tail[-1] if tail else f"exit code {child.returncode}")
+            out.append(unwrap(verts, faces))
+        return out
 
 
 def _texel_locations(loop_uvs: np.ndarray, faces: np.ndarray, size: int):
@@ -78,9 +156,20 @@ def _dilate(image: np.ndarray, known: np.ndarray, rounds: int = 64) -> np.ndarra
     return image
 
 
+def _corner_blend(corners: np.ndarray, bary: np.ndarray, count: int):
+    """(T, V) sparse matrix taking (V, C) per-vertex values to (T, C) at the texels: row t
+    holds texel t's barycentrics at its face's corners `corners[t]` (T, 3)."""
+    from scipy.sparse import csr_matrix
+
+    rows = np.repeat(np.arange(len(corners)), 3)
+    return csr_matrix((bary.ravel(), (rows, corners.ravel())), shape=(len(corners), count))
+
+
 def bake_texture(verts: np.ndarray, faces: np.ndarray, posed: np.ndarray,
                  scene_posed: list[tuple[np.ndarray, np.ndarray]], images: np.ndarray,
-                 camera: Camera, size: int = 512) -> BakedTexture:
+                 camera: Camera, size: int = 512, loop_uvs: np.ndarray | None = None,
+                 step: Callable[[str], None] | None = None,
+                 depth_maps: list[np.ndarray] | None = None) -> BakedTexture:
     """Albedo texture of one mesh from the input frames.
 
     Args:
@@ -89,28 +178,35 @@ def bake_texture(verts: np.ndarray, faces: np.ndarray, posed: np.ndarray,
         scene_posed: per frame, (verts, faces) of everything that can hide it (the mesh
             itself included), world space.
         images: (N, H, W, 3) uint8 RGB input frames; camera: a stack of N cameras.
+        loop_uvs: (F*3, 2) UVs to bake into (default: `unwrap(verts, faces)`).
+        step: called before each frame with what comes next; it may raise to stop.
+        depth_maps: `scene_depth_maps(camera, scene_posed)` when already rendered (meshes
+            baked from the same frames share them).
     """
-    loop_uvs = unwrap(verts, faces)
+    loop_uvs = unwrap(verts, faces) if loop_uvs is None else loop_uvs
     face, bary, texel = _texel_locations(loop_uvs, faces, size)
-    corners = faces[face]
+    # A texel is the same blend of its face's corners in every frame.
+    blend = _corner_blend(faces[face], bary, len(verts))
     color = np.zeros((len(texel), 3))
     weight = np.zeros(len(texel))
     height, width = images.shape[1:3]
     for n in range(len(posed)):
+        if step is not None:
+            step(f"frame {n + 1}/{len(posed)}")
         cam = camera[n].to(dtype=torch.float32)
-        points = np.einsum("tk,tkc->tc", bary, posed[n][corners])
+        points = blend @ posed[n]
         normals = vertex_normals(torch.from_numpy(posed[n]).float(),
                                  torch.from_numpy(faces)).numpy()
-        normal = np.einsum("tk,tkc->tc", bary, normals[corners])
+        normal = blend @ normals
         pts = torch.from_numpy(points).float()
         pixels = cam.world_to_pixels(pts)[0].numpy()
         depth = cam.world_to_camera_points(pts)[0, :, 2].numpy()
         eye = torch.linalg.inv(cam.world_to_camera[0].double())[:3, 3].float().numpy()
         view = eye - points
-        facing = np.einsum("tc,tc->t", normal, view) / np.linalg.norm(view, axis=1).clip(1e-9) \
+        facing = (normal * view).sum(axis=1) / np.linalg.norm(view, axis=1).clip(1e-9) \
             / np.linalg.norm(normal, axis=1).clip(1e-9)
-        scene_v, scene_f = scene_posed[n]
-        depth_map = _depth_image(cam, scene_v, scene_f)
+        depth_map = _depth_image(cam, *scene_posed[n]) if depth_maps is None else \
+            depth_maps[n]
         col = np.clip(np.round(pixels[:, 0]).astype(np.int64), 0, width - 1)
         row = np.clip(np.round(pixels[:, 1]).astype(np.int64), 0, height - 1)
         inside = (pixels[:, 0] > -0.5) & (pixels[:, 0] < width - 0.5) & \
@@ -118,7 +214,7 @@ def bake_texture(verts: np.ndarray, faces: np.ndarray, posed: np.ndarray,
         visible = inside & (facing > 0.2) & \
             (np.abs(depth - depth_map[row, col]) < DEPTH_TOLERANCE_M)
         w = np.where(visible, facing, 0.0)
-        color += w[:, None] * images[n][row, col].astype(np.float64)
+        color += w[:, None] * images[n][row, col]
         weight += w
     seen = weight > 0
     flat = np.zeros((size * size, 3), np.float32)
@@ -128,6 +224,19 @@ def bake_texture(verts: np.ndarray, faces: np.ndarray, posed: np.ndarray,
     image = _dilate(flat.reshape(size, size, 3), known.reshape(size, size))
     return BakedTexture(loop_uvs, np.clip(image, 0, 255).astype(np.uint8),
                         float(seen.mean()) if len(seen) else 0.0)
+
+
+def scene_depth_maps(camera: Camera, scene_posed: list[tuple[np.ndarray, np.ndarray]],
+                     step: Callable[[str], None] | None = None) -> list[np.ndarray]:
+    """(H, W) float32 depth maps (metres, +inf where empty) of each frame's (verts, faces)
+    seen by camera[n]; `step` is called before each frame."""
+    out = []
+    for n, (verts, faces) in enumerate(scene_posed):
+        if step is not None:
+            step(f"frame {n + 1}/{len(scene_posed)}")
+        out.append(_depth_image(camera[n].to(dtype=torch.float32), verts, faces)
+                   .astype(np.float32))
+    return out
 
 
 def _depth_image(camera: Camera, verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -141,16 +250,36 @@ def _depth_image(camera: Camera, verts: np.ndarray, faces: np.ndarray) -> np.nda
     return torch.where(frags.mask[0], depth, torch.full_like(depth, np.inf)).double().numpy()
 
 
-def bake_result_textures(result, size: int = 1024, max_frames: int = 12
+def frame_picks(frames: int, max_frames: int = 12) -> np.ndarray:
+    """The frames `bake_result_textures` reads: evenly spaced, at most `max_frames`."""
+    return np.unique(np.linspace(0, frames - 1, min(max_frames, frames)).round().astype(int))
+
+
+def bake_steps(frames: int, max_frames: int = 12) -> int:
+    """How many times `bake_result_textures` calls its `step`."""
+    return 1 + 3 * len(frame_picks(frames, max_frames))
+
+
+def bake_result_textures(result, size: int = 1024, max_frames: int = 12,
+                         step: Callable[[str], None] | None = None,
+                         unwrap_meshes: Callable[[list], list] | None = None
                          ) -> dict[str, BakedTexture]:
     """Textures of a `core.io.result.ResultFolder`'s body and cloth from its sequence's
-    frames (evenly spaced, at most `max_frames`). Empty when the sequence is unavailable."""
+    frames (`frame_picks`). Empty when the sequence is unavailable.
+
+    step: called `bake_steps` times with what comes next; it may raise to stop.
+    unwrap_meshes: [(verts, faces), ...] -> their loop UVs (default: `unwrap` each here;
+        `unwrap_in_subprocesses` runs them side by side).
+    """
     if result.sequence is None or result.K is None:
         return {}
     from ..io.sequence import load_sequence
 
-    picks = np.unique(np.linspace(0, result.frames - 1, min(max_frames, result.frames))
-                      .round().astype(int))
+    step = step or (lambda message: None)
+    picks = frame_picks(result.frames, max_frames)
+    step("unwrapping UVs")
+    meshes = [(result.body_verts, result.body_faces), (result.cloth_verts, result.cloth_faces)]
+    body_uvs, cloth_uvs = (unwrap_meshes or (lambda pairs: [unwrap(*m) for m in pairs]))(meshes)
     sequence = load_sequence(result.sequence, check=False)
     images = np.stack([sequence.image(int(i)) for i in picks])
     camera = Camera(torch.from_numpy(result.K[picks]), torch.from_numpy(
@@ -169,7 +298,11 @@ def bake_result_textures(result, size: int = 1024, max_frames: int = 12
     cloth = posed(result.cloth_verts, result.cloth_weights, result.cloth_detail)
     both_faces = np.concatenate([result.body_faces, result.cloth_faces + len(body[0])])
     scene = [(np.concatenate([b, c]), both_faces) for b, c in zip(body, cloth)]
+    # Both meshes are seen against the same posed scene: render its depth once.
+    depth = scene_depth_maps(camera, scene, lambda message: step(f"depth, {message}"))
     return {"body": bake_texture(result.body_verts, result.body_faces, body, scene, images,
-                                 camera, size),
+                                 camera, size, body_uvs,
+                                 lambda message: step(f"body texture, {message}"), depth),
             "cloth": bake_texture(result.cloth_verts, result.cloth_faces, cloth, scene,
-                                  images, camera, size)}
+                                  images, camera, size, cloth_uvs,
+                                  lambda message: step(f"garment texture, {message}"), depth)}

@@ -86,22 +86,25 @@ class DeformationField(nn.Module):
         return self.point_in(encoded)
 
     def forward(self, encoded: torch.Tensor, codes: torch.Tensor,
-                point_features: torch.Tensor | None = None) -> torch.Tensor:
+                point_features: torch.Tensor | None = None,
+                bound: torch.Tensor | None = None) -> torch.Tensor:
         """Offsets of every point in every frame of a batch.
 
         Args:
             encoded: (P, E) float32 `positional_encoding` of the canonical points.
             codes: (B, C) float32 frame codes.
             point_features: optional `point_features(encoded)` computed before.
+            bound: optional (P, 1) float32 per-point bound, metres (default max_offset).
         Returns:
-            (B, P, 3) float32 canonical offsets, metres, |offset| < max_offset per axis.
+            (B, P, 3) float32 canonical offsets, metres, |offset| < bound per axis.
         """
         base = self.point_features(encoded) if point_features is None else point_features
         x = nn.functional.silu(base[None] + self.code_in(codes)[:, None])
         for layer in self.hidden:
             x = nn.functional.silu(layer(x))
         raw = self.out(x) * OUTPUT_SCALE
-        return self.max_offset * torch.tanh(raw / self.max_offset)
+        limit = self.max_offset if bound is None else bound
+        return limit * torch.tanh(raw / limit)
 
 
 def normalize_points(points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -118,15 +121,19 @@ class DetailModel(nn.Module):
         frames: number of frames N (one code per frame and field).
         frequencies, latent_dim, width, layers, max_offset: see DeformationField.
         seed: initialization seed.
+        cloth_bound: optional (Vc,) float32 per-vertex offset bound of the clothing, metres
+            (loose clothing gets room to swing; default max_offset everywhere).
     Attributes:
         cloth_codes, body_codes: (N, C) float32 learnable frame codes.
     """
 
     def __init__(self, cloth_verts: torch.Tensor, body_verts: torch.Tensor, frames: int,
                  frequencies: int, latent_dim: int, width: int, layers: int,
-                 max_offset: float, seed: int = 0):
+                 max_offset: float, seed: int = 0, cloth_bound: torch.Tensor | None = None):
         super().__init__()
         gen = torch.Generator().manual_seed(int(seed))
+        self.register_buffer("cloth_bound", None if cloth_bound is None
+                             else cloth_bound.float().reshape(-1, 1), persistent=False)
         self.cloth = DeformationField(frequencies, latent_dim, width, layers, max_offset, gen)
         self.body = DeformationField(frequencies, latent_dim, width, layers, max_offset, gen)
         self.cloth_codes = nn.Parameter(torch.randn(frames, latent_dim, generator=gen)
@@ -147,7 +154,8 @@ class DetailModel(nn.Module):
             cloth (B, Vc, 3), body (B, Vb, 3) float32 metres.
         """
         frames = frames.to(self.cloth_codes.device)
-        return (self.cloth(self.cloth_encoded, self.cloth_codes[frames]),
+        return (self.cloth(self.cloth_encoded, self.cloth_codes[frames],
+                           bound=self.cloth_bound),
                 self.body(self.body_encoded, self.body_codes[frames]))
 
     @torch.no_grad()
@@ -160,6 +168,7 @@ class DetailModel(nn.Module):
         cloth, body = [], []
         for start in range(0, n, chunk):
             idx = torch.arange(start, min(start + chunk, n), device=self.cloth_codes.device)
-            cloth.append(self.cloth(self.cloth_encoded, self.cloth_codes[idx], cloth_base))
+            cloth.append(self.cloth(self.cloth_encoded, self.cloth_codes[idx], cloth_base,
+                                    self.cloth_bound))
             body.append(self.body(self.body_encoded, self.body_codes[idx], body_base))
         return torch.cat(cloth), torch.cat(body)

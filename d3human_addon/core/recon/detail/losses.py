@@ -101,6 +101,19 @@ def laplacian_loss(offsets: torch.Tensor, topo: MeshTopology) -> torch.Tensor:
     return (lap ** 2).sum(-1).mean() * REFERENCE_LENGTH ** 2 / topo.mean_edge ** 4
 
 
+def stretch_loss(verts: torch.Tensor, rest: torch.Tensor, topo: MeshTopology) -> torch.Tensor:
+    """Mean squared relative change of the edge lengths, (|e| / |e_rest| - 1)^2: cloth
+    bends and swings but hardly stretches.
+
+    Args:
+        verts: (V, 3) or (B, V, 3) float32 deformed vertices; rest: (V, 3) the template's.
+    """
+    a, b = topo.edges[:, 0], topo.edges[:, 1]
+    rest_length = (rest[b] - rest[a]).norm(dim=-1).clamp_min(1e-9)
+    length = (verts[..., b, :] - verts[..., a, :]).norm(dim=-1)
+    return ((length / rest_length - 1.0) ** 2).mean()
+
+
 def nearest_vertex(points: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
     """Index of the nearest target vertex per point, per batch item (no gradient).
 

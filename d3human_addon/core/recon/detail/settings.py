@@ -21,13 +21,16 @@ DETAIL_PROFILES_PATH = Path(__file__).with_name("profiles.toml")
 @dataclass(frozen=True)
 class NetworkSettings:
     """Deformation MLPs (deform.py): encoding octaves, code size, width, hidden layers, and
-    the offset bound in metres."""
+    the offset bound in metres; loose clothing (far from the body template) gets up to
+    `loose_offset` more, in full from `loose_distance` metres away."""
 
     frequencies: int
     latent_dim: int
     width: int
     layers: int
     max_offset: float
+    loose_offset: float
+    loose_distance: float
 
 
 @dataclass(frozen=True)
@@ -54,6 +57,7 @@ class DetailWeights:
     collision: float
     normal_consistency: float
     laplacian: float
+    stretch: float
     pose_prior: float
     pose_smoothness: float
 
@@ -116,6 +120,8 @@ def _validate(s: DetailSettings) -> None:
         (n.frequencies >= 0 and n.latent_dim >= 1 and n.width >= 1 and n.layers >= 1,
          "network sizes must be positive (frequencies >= 0)"),
         (n.max_offset > 0, "network.max_offset must be positive"),
+        (n.loose_offset >= 0 and n.loose_distance > 0,
+         "network.loose_offset must be >= 0 and network.loose_distance positive"),
         (0 < s.optim.lr_decay <= 1, "optim.lr_decay must be in (0, 1]"),
         (s.optim.warmup_steps >= 0, "optim.warmup_steps must be >= 0"),
         (all(getattr(s.optim, f.name) >= 0 for f in dataclasses.fields(s.optim)),

@@ -19,6 +19,7 @@ import math
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from ...body.motion import load_motion
@@ -43,7 +44,7 @@ from .scene import LayeredTemplates
 from .settings import DetailSettings
 
 LOSS_NAMES = ("total", "perceptual", "normal", "mask", "rgb", "collision",
-              "normal_consistency", "laplacian", "pose_prior", "pose_smoothness")
+              "normal_consistency", "laplacian", "stretch", "pose_prior", "pose_smoothness")
 # Cached target features above this size are recomputed every step instead (bytes).
 FEATURE_CACHE_BYTES = 512 * 2 ** 20
 
@@ -118,7 +119,8 @@ class DetailStage(OptimizedStage):
         n = s.network
         self.model = DetailModel(self.scene.cloth_verts, self.scene.body_verts,
                                  self.targets.frames, n.frequencies, n.latent_dim, n.width,
-                                 n.layers, n.max_offset, s.seed).to(self.device)
+                                 n.layers, n.max_offset, s.seed,
+                                 self._cloth_bound()).to(self.device)
         self.albedo_raw = torch.nn.Parameter(torch.zeros(self.scene.num_verts, 3,
                                                          device=self.device))
         self._setup_normal_loss(perceptual_weights)
@@ -129,6 +131,19 @@ class DetailStage(OptimizedStage):
         self.timings = {"setup_s": time.perf_counter() - started, "optimize_s": 0.0}
 
     # ---- set-up ----------------------------------------------------------------------------
+    def _cloth_bound(self) -> torch.Tensor | None:
+        """(Vc,) per-vertex offset bound: loose clothing (far from the body template in
+        canonical space: a skirt's hem, a dress) gets room to swing; None when it gets none."""
+        n = self.settings.network
+        if n.loose_offset <= 0:
+            return None
+        from scipy.spatial import cKDTree
+
+        body = self.scene.body_verts.detach().cpu().numpy()
+        distance, _ = cKDTree(body).query(self.scene.cloth_verts.detach().cpu().numpy())
+        looseness = np.clip(distance / n.loose_distance, 0.0, 1.0)
+        return torch.as_tensor(n.max_offset + n.loose_offset * looseness, dtype=torch.float32)
+
     def _setup_normal_loss(self, user_path) -> None:
         t = self.targets
         self.normal_info = {"kind": "none", "weights": None, "source": ""}
@@ -263,6 +278,9 @@ class DetailStage(OptimizedStage):
         if w.laplacian > 0:
             terms["laplacian"] = 0.5 * (D.laplacian_loss(offsets[0], self.cloth_topo)
                                         + D.laplacian_loss(offsets[1], self.body_topo))
+        if w.stretch > 0:
+            terms["stretch"] = D.stretch_loss(self.scene.cloth_verts + offsets[0],
+                                              self.scene.cloth_verts, self.cloth_topo)
         if self.refining and w.pose_prior > 0:
             terms["pose_prior"] = self.refiner.prior()
         return terms

@@ -24,7 +24,9 @@ PROFILES_PATH = Path(__file__).with_name("profiles.toml")
 class GridSettings:
     """cell, margin: metres. max_offset: per-vertex offset bound in cells. hull_*: the room
     the person masks add beyond the margin (hull.py): reach in metres (0: none), vote a share
-    of frames, dilate in pixels at the working resolution, frames at most this many."""
+    of frames, dilate in pixels at the working resolution, frames at most this many;
+    hull_init: the SDF starts with the hull filled where the camera went round the person by
+    at least hull_init_coverage degrees."""
 
     cell: float
     margin: float
@@ -33,6 +35,8 @@ class GridSettings:
     hull_vote: float
     hull_dilate: int
     hull_frames: int
+    hull_init: bool
+    hull_init_coverage: float
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ from ...body.lbs import linear_blend_skinning, sparse_skin_weights
 from ...body.skin_transfer import transfer_skin_weights
 from ...errors import OptimizationError
 from ...geometry.sdf import MeshSDF
-from ...geometry.tetgrid import build_band_grid
+from ...geometry.tetgrid import TetGrid, build_band_grid
 from ...render.shading import rasterize_mesh, vertex_normals
 from ...tasks import Event
 from ..shared.optimized import OptimizedStage
@@ -30,7 +30,7 @@ from ..shared.targets import SequenceInput
 from . import losses as L
 from .extract import FittedBody, extract_templates
 from .field import SKIN_TOP_K, ClothedField, silhouette
-from .hull import dilate_masks, silhouette_hull
+from .hull import dilate_masks, silhouette_hull, view_coverage
 from .outputs import (Rig, RunRecord, write_frames, write_overlays, write_template_record,
                       write_templates)
 from .settings import TemplateSettings
@@ -89,43 +89,92 @@ class TemplateStage(OptimizedStage):
         faces = self.body.shell_faces().cpu().numpy()
         weights = self.body.skinning_weights().detach().cpu()
         self.body_sdf = MeshSDF(verts, faces)
-        band = g.margin + g.hull_reach + 2 * g.cell
+        band = g.margin + 2 * g.cell
+        pad = band + g.hull_reach
         key = hashlib.sha256(np.ascontiguousarray(verts, np.float32).tobytes()
                              + faces.tobytes()).hexdigest()
-        grow = None
+        grow, self.started_inside = None, 0
         if g.hull_reach > 0:
-            def grow(points, sdf):
-                near = sdf <= g.margin + g.hull_reach
-                keep = np.zeros(len(points), dtype=bool)
-                keep[near] = self._in_hull(points[near], verts, faces, weights)
-                return keep
+            skin_idx, skin_w = sparse_skin_weights(weights, SKIN_TOP_K)
 
-        grid = build_band_grid(lambda p: self.body_sdf(p, band=band), verts.min(0) - band,
-                               verts.max(0) + band, g.cell, g.margin,
+            def grow(points, _clamped_sdf):
+                return self._in_hull(points, verts, skin_idx, skin_w)
+
+        # Sampled clamped to the band (most of a lattice is far from the body); the grown
+        # vertices get their exact distance below.
+        grid = build_band_grid(lambda p: self.body_sdf(p, band=band), verts.min(0) - pad,
+                               verts.max(0) + pad, g.cell, g.margin,
                                cache_dir=None if self.cache_dir is None
                                else Path(self.cache_dir) / "tetgrids",
                                cache_key=f"{self.body.name}-bodysdf-{key}", grow=grow)
+        if g.hull_reach > 0:
+            # The exact distance, so that the surface grows into the room a cell at a time
+            # (a clamped value would hold it back for as many steps as it is too large).
+            far = grid.sdf > g.margin
+            sdf = grid.sdf.clone()
+            sdf[far] = torch.as_tensor(self.body_sdf(grid.verts[far].numpy(), band=pad),
+                                       dtype=sdf.dtype)
+            if g.hull_init and self._view_coverage() >= g.hull_init_coverage:
+                sdf = self._hull_start(grid, sdf, verts, skin_idx, skin_w)
+            grid = TetGrid(grid.verts, grid.tets, grid.edges, grid.tet_edges, grid.cell, sdf)
         # How much room the masks added: vertices beyond every band tet's corners.
         self.grid_stats = {"tet_vertices": grid.num_verts, "tets": grid.num_tets,
-                           "hull_vertices": int((grid.sdf > g.margin + g.cell * 3 ** 0.5).sum())}
+                           "hull_vertices": int((grid.sdf > band).sum()),
+                           "started_inside": self.started_inside}
         # Nearest body point, unsmoothed: the grid is a volume, not a surface to smooth over.
         skin = transfer_skin_weights(grid.verts, None, verts, faces, weights, smoothing=0)
         return grid.to(self.device), skin.to(self.device)
 
-    @torch.no_grad()
-    def _in_hull(self, points: np.ndarray, verts, faces, weights) -> np.ndarray:
-        """hull.silhouette_hull of canonical `points` under the input motion (no residuals
-        yet), skinned like their nearest body point, on up to `hull_frames` frames."""
+    def _view_coverage(self) -> float:
+        """hull.view_coverage of the input motion's root and the cameras, every frame."""
+        frames = torch.arange(self.targets.frames, device=self.device)
+        root = self.refiner.bone_transforms(frames)[:, 0].detach().cpu()
+        return view_coverage(root, self.targets.camera.world_to_camera.detach().cpu())
+
+    def _hull_start(self, grid, sdf: torch.Tensor, verts, skin_idx, skin_w) -> torch.Tensor:
+        """The initial SDF with the masks' hull filled: grid vertices outside the body that
+        the hull holds (undilated masks) start just inside the surface, so loose clothing
+        starts where the silhouettes put it instead of growing out of the legs (which leaves
+        webbing between them that the masks cannot tell from the clothing in front)."""
+        from ...geometry.completion import boundary_vertices
+
         g = self.settings.grid
+        outside = torch.nonzero(sdf > 0).reshape(-1)
+        outside = outside[~boundary_vertices(grid)[outside]]
+        held = self._in_hull(grid.verts[outside].numpy(), verts, skin_idx, skin_w, dilate=0)
+        sdf = sdf.clone()
+        sdf[outside[torch.from_numpy(held)]] = -0.5 * g.cell
+        self.started_inside = int(held.sum())
+        return sdf
+
+    @torch.no_grad()
+    def _in_hull(self, points: np.ndarray, verts: np.ndarray, skin_idx: torch.Tensor,
+                 skin_w: torch.Tensor, dilate: int | None = None) -> np.ndarray:
+        """hull.silhouette_hull of the canonical lattice `points` within `hull_reach` of the
+        band, under the input motion (no residuals yet), each skinned like its nearest body
+        vertex (the vote tolerates the difference to the nearest surface point), on up to
+        `hull_frames` evenly spaced frames."""
+        from scipy.spatial import cKDTree
+
+        g = self.settings.grid
+        reach = g.margin + g.hull_reach
+        distance, nearest = cKDTree(verts).query(points, distance_upper_bound=reach)
+        near = distance <= reach
+        keep = np.zeros(len(points), dtype=bool)
+        if not near.any():
+            return keep
         n = self.targets.frames
         frames = torch.linspace(0, n - 1, min(n, g.hull_frames)).round().long().unique()
-        skin = transfer_skin_weights(points, None, verts, faces, weights, smoothing=0)
-        idx, w = sparse_skin_weights(skin, SKIN_TOP_K)
-        transforms = self.refiner.bone_transforms(frames.to(self.device)).cpu()
-        inside = dilate_masks(self.targets.person[frames.to(self.device)].cpu(), g.hull_dilate)
-        return silhouette_hull(torch.from_numpy(points), idx, w, transforms,
-                               self.targets.camera[frames.to(self.device)].to("cpu"), inside,
-                               g.hull_vote)
+        frames = frames.to(self.device)
+        nearest = torch.from_numpy(nearest[near])
+        inside = dilate_masks(self.targets.person[frames].cpu(),
+                              g.hull_dilate if dilate is None else dilate)
+        keep[near] = silhouette_hull(torch.from_numpy(points[near]), skin_idx[nearest],
+                                     skin_w[nearest],
+                                     self.refiner.bone_transforms(frames).cpu(),
+                                     self.targets.camera[frames].to("cpu"), inside,
+                                     g.hull_vote)
+        return keep
 
     def _param_groups(self) -> list[dict]:
         o = self.settings.optim

@@ -49,6 +49,34 @@ def test_detail_model_starts_near_zero_and_is_bounded():
     torch.testing.assert_close(again.body_codes, model.body_codes)
 
 
+def test_per_vertex_bounds_give_loose_clothing_room_and_keep_the_rest():
+    cloth, _ = _sphere(2)
+    body, _ = _sphere(1, 0.08)
+    bound = torch.full((len(cloth),), 0.01)
+    bound[:10] = 0.1
+    model = DetailModel(cloth, body, 3, 4, 8, 32, 2, 0.01, seed=0, cloth_bound=bound)
+    with torch.no_grad():
+        model.cloth.out.bias.fill_(100.0)
+        model.body.out.bias.fill_(100.0)
+    for oc, ob in (model.offsets(torch.tensor([0])), model.all_offsets()):
+        reach = oc.detach().abs().amax(dim=(0, 2))
+        assert float(reach[:10].min()) > 0.09 and float(reach[10:].max()) <= 0.01 + 1e-7
+        assert float(ob.detach().abs().max()) <= 0.01 + 1e-7
+
+
+def test_stretch_is_zero_for_rigid_motion_and_counts_relative_length_change():
+    verts, faces = _sphere(2)
+    topo = D.MeshTopology.of(verts, faces)
+    angle = torch.tensor(0.7)
+    turn = torch.tensor([[torch.cos(angle), -torch.sin(angle), 0],
+                         [torch.sin(angle), torch.cos(angle), 0], [0, 0, 1]])
+    rigid = verts @ turn.T + torch.tensor([0.3, 0.0, -0.1])
+    assert float(D.stretch_loss(rigid[None], verts, topo)) < 1e-10
+    # Scaling every edge by 1.1 costs 0.1^2, whatever the mesh's size.
+    assert abs(float(D.stretch_loss(1.1 * verts, verts, topo)) - 0.01) < 1e-5
+    assert abs(float(D.stretch_loss(11.0 * verts, 10.0 * verts, topo)) - 0.01) < 1e-5
+
+
 def test_frame_schedule_covers_every_frame_equally():
     s = frame_schedule(7, 21, 2, seed=1)
     assert s.shape == (21, 2)

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import torch
 
-from d3human_addon.core.recon.template.hull import dilate_masks, silhouette_hull
+from d3human_addon.core.recon.template.hull import dilate_masks, silhouette_hull, view_coverage
 from d3human_addon.core.render import Camera
 
 SIZE, FOCAL = 96, 120.0
@@ -83,3 +83,11 @@ def test_dilation_grows_a_pixel_to_a_square():
     grown = dilate_masks(person, 2)
     assert grown.sum() == 25 and grown[0, 2:7, 2:7].all()
     assert dilate_masks(person, 0).sum() == 1
+
+
+def test_view_coverage_counts_the_azimuth_the_camera_goes_round():
+    w2c = camera().world_to_camera
+    assert abs(view_coverage(turning(24)[:, 0], w2c) - 345.0) < 1e-6     # 24 views, 15 deg apart
+    assert view_coverage(turning(1).expand(24, -1, -1, -1)[:, 0], w2c) == 0.0   # never turns
+    half = turning(24)[:12, 0]                                    # half a turn, 12 views
+    assert abs(view_coverage(half, w2c) - 165.0) < 1e-6
