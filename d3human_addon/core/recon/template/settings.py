@@ -26,7 +26,7 @@ class GridSettings:
     the person masks add beyond the margin (hull.py): reach in metres (0: none), vote a share
     of frames, dilate in pixels at the working resolution, frames at most this many;
     hull_init: the SDF starts with the hull filled where the camera went round the person by
-    at least hull_init_coverage degrees."""
+    at least hull_init_coverage degrees, beyond hull_init_clearance metres of the body."""
 
     cell: float
     margin: float
@@ -37,6 +37,7 @@ class GridSettings:
     hull_frames: int
     hull_init: bool
     hull_init_coverage: float
+    hull_init_clearance: float
 
 
 @dataclass(frozen=True)

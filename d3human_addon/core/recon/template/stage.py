@@ -132,14 +132,15 @@ class TemplateStage(OptimizedStage):
         return view_coverage(root, self.targets.camera.world_to_camera.detach().cpu())
 
     def _hull_start(self, grid, sdf: torch.Tensor, verts, skin_idx, skin_w) -> torch.Tensor:
-        """The initial SDF with the masks' hull filled: grid vertices outside the body that
-        the hull holds (undilated masks) start just inside the surface, so loose clothing
+        """The initial SDF with the masks' hull filled: grid vertices farther than
+        `hull_init_clearance` from the body that the hull holds (undilated masks) start just
+        inside the surface, so loose clothing
         starts where the silhouettes put it instead of growing out of the legs (which leaves
         webbing between them that the masks cannot tell from the clothing in front)."""
         from ...geometry.completion import boundary_vertices
 
         g = self.settings.grid
-        outside = torch.nonzero(sdf > 0).reshape(-1)
+        outside = torch.nonzero(sdf > g.hull_init_clearance).reshape(-1)
         outside = outside[~boundary_vertices(grid)[outside]]
         held = self._in_hull(grid.verts[outside].numpy(), verts, skin_idx, skin_w, dilate=0)
         sdf = sdf.clone()
