@@ -6,8 +6,10 @@ import shutil
 
 import numpy as np
 import pytest
+import torch
 import trimesh
 
+from d3human_addon.core.body.lbs import sparse_skin_weights
 from d3human_addon.core.errors import InputError, OptimizationError
 from d3human_addon.core.eval.evaluate import evaluate
 from d3human_addon.core.geometry.mesh import is_manifold, is_watertight
@@ -202,3 +204,35 @@ def test_command_line_runs_and_resumes_a_finished_result(small_sequence, tmp_pat
     assert "step 3/3" in capsys.readouterr().out
     assert main(args) == 0                   # the finished stage is skipped
     assert "already done" in capsys.readouterr().err
+
+
+def test_hull_room_and_start_follow_the_masks(small_sequence, tmp_path):
+    """With the room on, the grid gains vertices beyond the band and each lies in the person
+    masks when the input motion poses it; with the start on (a turning sequence goes round),
+    vertices outside the body start inside the surface; off, the grid is the plain band."""
+    data = stage_input(small_sequence)
+    plain = TemplateStage(data, load_settings("quick", dict(SMALL, steps=1)), tmp_path)
+    room = {"hull_reach": 0.2, "hull_frames": 6}
+    grown = TemplateStage(data, load_settings("quick", dict(
+        SMALL, steps=1, grid=dict(SMALL["grid"], **room))), tmp_path)
+    started = TemplateStage(data, load_settings("quick", dict(
+        SMALL, steps=1, grid=dict(SMALL["grid"], hull_init=True, **room))), tmp_path)
+    assert plain.grid_stats["hull_vertices"] == 0 and plain.grid_stats["started_inside"] == 0
+    assert grown.grid_stats["tet_vertices"] > plain.grid_stats["tet_vertices"]
+    assert started.grid_stats["started_inside"] > 0
+    assert started._view_coverage() > 270
+    assert int((grown.grid.sdf > SMALL["grid"]["margin"] + 2 * SMALL["grid"]["cell"]).sum()) \
+        == grown.grid_stats["hull_vertices"] > 0
+    # The hull holds the body (inside the person masks in every frame) and not the points
+    # 25 cm above the head (outside the person in every view).
+    canon, _ = grown.body.canonical(grown.refiner.shape())
+    verts = canon.detach().numpy()
+    idx, w = sparse_skin_weights(grown.body.skinning_weights().detach(), 8)
+    on_body = grown._in_hull(verts[::20], verts, idx, w)
+    top = verts[verts[:, 2] > verts[:, 2].max() - 0.05]
+    above = grown._in_hull(top + np.array([0.0, 0.0, 0.25], np.float32), verts, idx, w)
+    assert on_body.mean() > 0.95 and not above.any(), (on_body.mean(), above.mean())
+    # The start only fills what the masks hold: a filled vertex is outside the body model.
+    filled = (started.grid.sdf < 0) & (torch.as_tensor(
+        started.body_sdf(started.grid.verts.numpy())) > 0)
+    assert int(filled.sum()) == started.grid_stats["started_inside"]
