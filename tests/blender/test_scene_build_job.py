@@ -76,9 +76,21 @@ def threaded(addon_module, monkeypatch):
         bpy.app.timers.unregister(reconstruct.poll_job)
 
 
-def drive(reconstruct, timeout=120.0):
-    """Call the poller until the job is over; the (step, total, message) it showed."""
+def drive(reconstruct, timeout=120.0, messages=None):
+    """Call the poller until the job is over; the (step, total, message) it showed. The
+    panel shows only the latest of the events between two polls: `messages` (a list), if
+    given, gets every progress event's message as the poller drains it."""
     settings, seen = bpy.context.scene.d3human, []
+    job = reconstruct.running_job()
+    if messages is not None and job is not None:
+        drain = job.drain
+
+        def recorded():
+            events = drain()
+            messages.extend(e.message for e in events if e.kind == "progress")
+            return events
+
+        job.drain = recorded
     deadline = time.time() + timeout
     while True:
         running = reconstruct.poll_job() is not None
@@ -111,15 +123,15 @@ def test_build_runs_in_the_background_and_caches_go_beside_the_blend(
         # The objects come on the main thread, from the poller, once the data is ready.
         assert not reconstructions()
         assert not bpy.ops.d3human.build_scene.poll()  # one job at a time
-        seen = drive(threaded)
+        drained = []
+        seen = drive(threaded, messages=drained)
     assert snapshot(result_dir) == before  # the result folder is only read
     assert not settings.job_running and settings.job_status.startswith("built"), \
         (settings.job_status, settings.job_error)
     steps = [s for s, _, _ in seen]
     assert steps == sorted(steps) and seen[-1][0] == seen[-1][1] > 3
-    messages = {m for _, _, m in seen}
     assert {"unwrapping UVs", "body texture, frame 1/2", "garment texture, frame 2/2"} <= \
-        messages, messages
+        set(drained), drained
 
     (collection,) = reconstructions()
     cache = blend.parent / "scene_d3human" / collection.name
