@@ -24,6 +24,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components, dijkstra
 
 from ..errors import InputError
+from .normals import vertex_normals
 from .proximity import MeshProximity
 
 # A boundary loop with this share of its vertices hugging the body holds the piece.
@@ -81,15 +82,6 @@ def boundary_loops(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np
     loops, labels[ids] = connected_components(graph, directed=False)
     length = np.linalg.norm(verts[rim[:, 0]] - verts[rim[:, 1]], axis=1)
     return labels, np.bincount(labels[rim[:, 0]], weights=length, minlength=loops)
-
-
-def _vertex_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    tri = verts[faces]
-    face_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])   # area-weighted
-    normals = np.zeros_like(verts)
-    for k in range(3):
-        np.add.at(normals, faces[:, k], face_n)
-    return normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-20)
 
 
 def _edge_graph(verts: np.ndarray, edges: np.ndarray) -> sp.csr_matrix:
@@ -172,7 +164,7 @@ def pin_weights(garment_verts, garment_faces, body_verts, body_faces, hug: float
     loops, lengths = boundary_loops(verts, faces)
     supports = _support_loops(loops, lengths, piece, height, hugs, pieces)
     near_loop = _distance_from(graph, supports, width) <= width
-    facing = np.abs(_vertex_normals(verts, faces) @ up) >= SHOULDER_COS
+    facing = np.abs(vertex_normals(verts, faces) @ up) >= SHOULDER_COS
     pinned = hugs & near_loop
     pinned |= _band_below_top(height, piece, hugs, pieces, width) & facing
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError
+from ..geometry.normals import vertex_normals
 from ..geometry.proximity import MeshProximity
 from . import meshops
 from .registry import GARMENTS, CutSpec, SkirtSpec, StrapSpec, SynthGarment
@@ -210,7 +211,7 @@ def build_piece(rig: BodyRig, body: MeshProximity, spec: CutSpec, outfit_overlap
     field, free = piece_fields(rig, spec, outfit_overlap)
     finite = np.where(np.isfinite(field), field, 1.0)
     hem = np.min([np.where(np.isfinite(f), f, 1e3) for f in free], axis=0)
-    normals = meshops.vertex_normals(rig.verts, rig.faces)
+    normals = vertex_normals(rig.verts, rig.faces)
     verts, faces, attrs = meshops.cut_by_field(rig.verts, rig.faces, finite,
                                                {"normal": normals, "hem": hem, "z": rig.verts[:, 2]})
     verts, faces, attrs = meshops.keep_largest_components(verts, faces, attrs)
@@ -225,7 +226,7 @@ def build_piece(rig: BodyRig, body: MeshProximity, spec: CutSpec, outfit_overlap
         band = np.clip((attrs["z"] - (waist_z - 0.05)) / 0.02, 0.0, 1.0)
         ease = ease * (1.0 - band) + WAISTBAND_EASE * band
     shell = inflate(verts, faces, normal, ease, body)
-    shell_normals = meshops.vertex_normals(shell, faces)
+    shell_normals = vertex_normals(shell, faces)
     shell = wrinkles(shell, shell_normals, spec.wrinkle, rng)
     return push_outside(shell, body, 0.5 * ease), faces
 

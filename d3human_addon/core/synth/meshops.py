@@ -1,4 +1,4 @@
-"""Small numpy mesh operations the garment builder needs (cut, smooth, normals, components).
+"""Small numpy mesh operations the garment builder needs (cut, smooth, components).
 
 Meshes are (verts (V, 3) float64 metres, faces (F, 3) int64), counter-clockwise seen from
 outside.
@@ -9,17 +9,6 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
-
-
-def vertex_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals: (V, 3) float64 (zero for isolated vertices)."""
-    tri = verts[faces]
-    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    normals = np.zeros_like(verts, dtype=np.float64)
-    for corner in range(3):
-        np.add.at(normals, faces[:, corner], cross)
-    length = np.linalg.norm(normals, axis=1, keepdims=True)
-    return normals / np.maximum(length, 1e-30)
 
 
 def adjacency(faces: np.ndarray, count: int) -> sp.csr_matrix:

@@ -8,7 +8,7 @@ import trimesh
 
 from d3human_addon import cli
 from d3human_addon.core.io.ply import read_mesh
-from d3human_addon.core.synth.meshops import vertex_normals
+from d3human_addon.core.geometry.normals import vertex_normals
 from d3human_addon.core.io.ply import write_ply
 from d3human_addon.core.synth.sequence import SynthConfig, prepare, write_ground_truth
 

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
+from d3human_addon.core.geometry.normals import vertex_normals
 from d3human_addon.core.geometry.proximity import MeshProximity
 from d3human_addon.core.synth import meshops
 from d3human_addon.core.synth.garments import GARMENTS, BodyRig, build_garment, chain_coordinate
@@ -97,7 +98,7 @@ def test_looser_than_the_body_and_outward(garments, rig, name):
     assert signed.min() > 0.003                     # clearance everywhere
     assert 0.008 < np.median(signed) < 0.06         # an ease of a centimetre or more
     # Faces wound outwards: normals point away from the body.
-    normals = meshops.vertex_normals(garment.verts, garment.faces)
+    normals = vertex_normals(garment.verts, garment.faces)
     _, closest, _ = MeshProximity(rig.verts, rig.faces).signed_distance(garment.verts)
     assert np.mean(np.einsum("ij,ij->i", normals, garment.verts - closest) > 0) > 0.95
 

@@ -42,6 +42,11 @@ MIN_MASK_AGREEMENT = 0.5
 MASK_CHECK_FRAMES = 32  # evenly spaced frames checked
 
 
+def evenly_spaced(frames: int, count: int) -> torch.Tensor:
+    """(k,) int64: at most `count` frame indices spread evenly over [0, frames)."""
+    return torch.linspace(0, frames - 1, min(frames, count)).round().long().unique()
+
+
 class TemplateStage(OptimizedStage):
     """The template stage over one sequence (Stage protocol of job.py).
 
@@ -165,7 +170,7 @@ class TemplateStage(OptimizedStage):
         if not near.any():
             return keep
         n = self.targets.frames
-        frames = torch.linspace(0, n - 1, min(n, g.hull_frames)).round().long().unique()
+        frames = evenly_spaced(n, g.hull_frames)
         frames = frames.to(self.device)
         nearest = torch.from_numpy(nearest[near])
         inside = dilate_masks(self.targets.person[frames].cpu(),
@@ -191,7 +196,7 @@ class TemplateStage(OptimizedStage):
     def _check_masks_and_camera(self) -> None:
         """Refuse to start when the input body does not project onto the person masks."""
         n = self.targets.frames
-        frames = torch.linspace(0, n - 1, min(n, MASK_CHECK_FRAMES)).round().long().unique()
+        frames = evenly_spaced(n, MASK_CHECK_FRAMES)
         transforms = self.refiner.bone_transforms(frames)
         canon, _ = self.body.canonical(self.refiner.shape())
         posed = self.body.skin(canon, self.body.skinning_weights(), transforms)
