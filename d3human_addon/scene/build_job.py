@@ -162,11 +162,9 @@ def _write_png(path: str, rgb: np.ndarray) -> None:
     import cv2
 
     from ..core.io.atomic import write_bytes
+    from ..core.io.layout import encode_png
 
-    ok, png = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-    if not ok:
-        raise RuntimeError(f"{path}: PNG encoding failed")
-    write_bytes(path, png.tobytes())
+    write_bytes(path, encode_png(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), path))
 
 
 class BuildJob(BackgroundTask):
