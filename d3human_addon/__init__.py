@@ -21,6 +21,9 @@ def register():
     preferences.add_private_site_packages()
     for module in _modules():
         for cls in module.CLASSES:
+            if cls.__doc__ and "bl_description" not in cls.__dict__:
+                # Blender shows a docstring as the tooltip verbatim: one line, no indents.
+                cls.bl_description = " ".join(cls.__doc__.split())
             bpy.utils.register_class(cls)
     properties.attach()
 
@@ -30,7 +33,10 @@ def unregister():
 
     from . import properties
 
+    from .panels import release_previews
+
     properties.detach()
+    release_previews()
     for module in reversed(_modules()):
         for cls in reversed(module.CLASSES):
             bpy.utils.unregister_class(cls)

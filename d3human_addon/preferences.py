@@ -49,8 +49,9 @@ class D3HUMAN_AP_preferences(bpy.types.AddonPreferences):
         default="auto")
     cache_dir: bpy.props.StringProperty(
         name="Cache Folder",
-        description="Where tet grids and other reusable data are cached "
-                    "(empty: ~/.cache/d3human)",
+        description="Where tet grids are cached and where Build Scene and Swap Garment put "
+                    "textures and detail caches while the .blend is unsaved (empty: "
+                    "~/.cache/d3human and the add-on's user folder)",
         subtype='DIR_PATH', default="")
     smpl_model_path: bpy.props.StringProperty(
         name="SMPL Model",

@@ -4,6 +4,8 @@ import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
                        IntProperty, StringProperty)
 
+from .core.rig_kinds import DEFAULT_RIG, RIG_KINDS
+
 
 def _profile_items() -> list[tuple[str, str, str]]:
     """The profiles of the settings file (no torch needed to read it)."""
@@ -30,8 +32,13 @@ class D3HumanSceneSettings(bpy.types.PropertyGroup):
         name="Result", description="Result folder written by the reconstruction",
         subtype='DIR_PATH', default="")
     profile: EnumProperty(name="Profile", items=_profile_items(), default="quick")
-    stages: StringProperty(name="Stages", default="template,detail",
-                           description="Comma-separated stages to run")
+    stages: EnumProperty(
+        name="Stages", options={'ENUM_FLAG'}, default={"template", "detail"},
+        description="Which stages to run",
+        items=[("template", "Template", "Stage 1: the clothing and body templates, skinning "
+                "and the refined motion"),
+               ("detail", "Detail", "Stage 2: per-frame detail (wrinkles, swing) on the "
+                "templates; needs stage 1 done or selected")])
     device: EnumProperty(
         name="Device", description="Where this reconstruction runs",
         items=[("PREFERENCES", "Preferences", "The device chosen in the add-on preferences"),
@@ -39,15 +46,33 @@ class D3HumanSceneSettings(bpy.types.PropertyGroup):
                ("cpu", "CPU", "Always the CPU"),
                ("cuda", "CUDA", "An NVIDIA GPU (fails clearly when none is available)")],
         default="PREFERENCES")
+    template_steps: IntProperty(
+        name="Template Steps", default=0, min=0, soft_max=5000,
+        description="Optimisation steps of stage 1 (0: the profile's)")
+    detail_steps: IntProperty(
+        name="Detail Steps", default=0, min=0, soft_max=5000,
+        description="Optimisation steps of stage 2 (0: the profile's)")
+    resolution: IntProperty(
+        name="Resolution", default=0, min=0, soft_max=2048, subtype='PIXEL',
+        description="Longest image side the stages render at (0: the profile's)")
+    grid_cell: FloatProperty(
+        name="Grid Cell", default=0.0, min=0.0, soft_max=0.1, unit='LENGTH', precision=3,
+        description="Tet-grid cell size of stage 1: smaller is finer and slower (0: the "
+                    "profile's)")
     overrides: StringProperty(
-        name="Settings", default="",
-        description="Overrides of the profile's settings, space-separated KEY=VALUE as in "
-                    "'d3human reconstruct --set' (e.g. steps=300 detail.steps=100)")
+        name="More Settings", default="",
+        description="Any other setting of the profile, space-separated KEY=VALUE as in "
+                    "'d3human reconstruct --set' (e.g. refine.shape=true); these win over "
+                    "the fields above")
     texture_size: EnumProperty(
         name="Texture", description="Size of the albedo textures baked from the input "
         "frames when the scene is built (None keeps flat colours)",
         items=[("0", "None", ""), ("256", "256", ""), ("512", "512", ""),
                ("1024", "1024", ""), ("2048", "2048", "")], default="1024")
+    rig: EnumProperty(
+        name="Rig", description="The armature Build Scene makes",
+        items=[(kind.name.upper(), kind.label, kind.description) for kind in RIG_KINDS.values()],
+        default=DEFAULT_RIG.upper())
     environment_report: StringProperty(
         name="Environment", description="Last environment check, one line per item",
         default="")

@@ -53,3 +53,25 @@ def test_export_names_the_file_it_cannot_use(tmp_path, capsys):
     err = capsys.readouterr().err
     assert str(out) in err and ".fbx" in err
     assert not list(tmp_path.iterdir())
+
+
+def test_export_takes_an_influence_limit_only_for_an_engine_preset(tmp_path, capsys):
+    out = tmp_path / "avatar.glb"
+    assert cli.main(["export", str(tmp_path / "nowhere"), "--format", "glb", "--out",
+                     str(out), "--max-influences", "4"]) == 1
+    err = capsys.readouterr().err
+    assert str(out) in err and "engine presets" in err and "unity_fbx" in err
+    assert "Traceback" not in err
+    assert cli.main(["export", str(tmp_path), "--format", "unreal_fbx", "--out",
+                     str(out)]) == 1
+    assert ".fbx" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["export", str(tmp_path), "--format", "unity_fbx", "--out",
+                  str(tmp_path / "a.fbx"), "--max-influences", "6"])
+    assert exit_info.value.code == 2
+    assert "invalid choice: 6" in capsys.readouterr().err
+    # A preset gets as far as the result folder.
+    assert cli.main(["export", str(tmp_path / "nowhere"), "--format", "gltf_yup", "--out",
+                     str(out), "--max-influences", "8"]) == 1
+    assert str(tmp_path / "nowhere" / "result.json") in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())

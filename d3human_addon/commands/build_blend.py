@@ -6,6 +6,8 @@ import argparse
 import os
 from pathlib import Path
 
+from ..core.rig_kinds import DEFAULT_RIG, RIG_KINDS
+
 HELP = "build the rigged, animated Blender scene of a result folder (needs bpy)"
 
 
@@ -20,6 +22,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         default="auto", help="the per-frame detail as shape keys (kept by "
                         "glTF and FBX) or a Mesh Cache reading a PC2 file; auto: shape keys "
                         "up to 300 frames")
+    parser.add_argument("--rig", choices=tuple(RIG_KINDS), default=DEFAULT_RIG,
+                        help="the armature: " + "; ".join(
+                            f"{kind.name}: {kind.description}" for kind in RIG_KINDS.values()))
 
 
 def run(args) -> int:
@@ -42,7 +47,8 @@ def run(args) -> int:
     # Textures and detail caches go beside the .blend (<out name>_d3human/<name>/), the
     # result folder is only read; saving makes their paths relative ('//').
     build_scene(result, name=args.name, texture_size=args.texture_size, blend_path=str(out),
-                shape_keys={"auto": None, "shape-keys": True, "mesh-cache": False}[args.detail])
+                shape_keys={"auto": None, "shape-keys": True, "mesh-cache": False}[args.detail],
+                rig=args.rig)
     with atomic_path(out) as tmp:
         bpy.ops.wm.save_as_mainfile(filepath=str(tmp), check_existing=False, copy=True)
         backup = Path(str(tmp) + "1")  # Blender backs up the (empty) temp file it replaced

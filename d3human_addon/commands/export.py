@@ -1,4 +1,5 @@
-"""`d3human export RESULT --format glb|fbx|abc --out FILE`: the add-on's scene, exported."""
+"""`d3human export RESULT --format FORMAT --out FILE [--max-influences 4|8]`: the add-on's
+scene, exported as glb, fbx, abc or an engine preset (unity_fbx, unreal_fbx, gltf_yup)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import argparse
 import tempfile
 from pathlib import Path
 
-from ..core.export_formats import EXPORT_FORMATS
+from ..core.export_formats import EXPORT_FORMATS, INFLUENCE_CHOICES
 
 HELP = "export the rigged, animated reconstruction of a result folder (needs bpy)"
 
@@ -19,12 +20,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                        for f in EXPORT_FORMATS.values()))
     parser.add_argument("--out", required=True, metavar="FILE",
                         help="the file to write, ending in the format's extension")
+    parser.add_argument("--max-influences", type=int, choices=INFLUENCE_CHOICES,
+                        help="bone weights kept per vertex by an engine preset (the largest, "
+                        "renormalised); default: the preset's own ("
+                        + ", ".join(f"{f.name} {f.preset.max_influences}"
+                                    for f in EXPORT_FORMATS.values() if f.preset) + ")")
     parser.add_argument("--texture-size", type=int, default=1024,
                         help="albedo texture size baked from the input frames (0: none)")
 
 
 def run(args) -> int:
     from ..core.errors import InputError
+    from ..core.export_formats import influence_limit
     from ..core.io.atomic import atomic_path
     from ..core.io.result import load_result
 
@@ -32,6 +39,7 @@ def run(args) -> int:
     out = Path(args.out).resolve()
     if out.suffix.lower() != fmt.extension:
         raise InputError(f"{out}: a {fmt.name} export must end in {fmt.extension}")
+    limit = influence_limit(fmt, args.max_influences, out)
     result = load_result(args.result)
     try:
         import bpy
@@ -48,7 +56,8 @@ def run(args) -> int:
         built = build_scene(result, name="reconstruction", cache_dir=cache_dir,
                             with_camera=False, texture_size=args.texture_size)
         with atomic_path(out) as tmp:
-            export_reconstruction(reconstruction_parts(built.collection), fmt.name, str(tmp))
+            export_reconstruction(reconstruction_parts(built.collection), fmt.name, str(tmp),
+                                  max_influences=limit)
     from ..core.io.report import printable
 
     print(f"wrote {printable(out)}")

@@ -1,11 +1,11 @@
 """The kinds of garment piece an artist simulates as cloth, and Blender cloth settings of each.
 
-These are artist-facing kinds (shirt, trousers, ...), not the names of any garment a
-reconstruction or the synthetic generator produces: a reconstructed piece has no kind until
-the artist picks one in "Prepare Cloth Simulation". `scene/cloth.py` applies the settings and
-the operator's menu lists the kinds; `core/synth/registry.py` says which kind each synthetic
-piece is. Plain data that imports nothing heavy, so the Blender side reads it at module
-import time, before torch is installed.
+These are artist-facing kinds (shirt, trousers, ...), not the synthetic generator's garment
+names. Build Scene names each reconstructed piece by what it covers
+(`core/body/garment_pieces.py`), and the artist can pick another in "Prepare Cloth
+Simulation"; `scene/cloth.py` applies the settings and the operator's menu lists the kinds;
+`core/synth/registry.py` says which kind each synthetic piece is. Plain data that imports
+nothing heavy, so the Blender side reads it at module import time, before torch is installed.
 """
 
 from __future__ import annotations

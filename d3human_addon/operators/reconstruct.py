@@ -105,6 +105,15 @@ def running_job():
     return _state["job"]
 
 
+def setting_overrides(settings) -> list[str]:
+    """The panel's settings as `--set` strings: its fields (0 keeps the profile's value),
+    then the free-text ones, which win."""
+    fields = [("steps", settings.template_steps), ("detail.steps", settings.detail_steps),
+              ("resolution", settings.resolution),  # stage 2 follows stage 1's
+              ("grid.cell", round(settings.grid_cell, 6))]
+    return [f"{key}={value}" for key, value in fields if value] + settings.overrides.split()
+
+
 def request_from_scene(scene):
     """The ReconstructRequest of the panel: the scene's folders, profile, stages, settings
     and device (its "Preferences" choice defers to the add-on's), and the add-on preferences'
@@ -124,7 +133,8 @@ def request_from_scene(scene):
     body_model = Sequence(sequence).body_model
     return ReconstructRequest(
         sequence=sequence, out=bpy.path.abspath(settings.result_dir), profile=settings.profile,
-        stages=settings.stages, overrides=merge_overrides(settings.overrides.split()),
+        stages=[stage for stage in ("template", "detail") if stage in settings.stages],
+        overrides=merge_overrides(setting_overrides(settings)),
         device=(prefs.device if prefs else "auto") if settings.device == 'PREFERENCES'
         else settings.device,
         body_model_path=preference_path(prefs and prefs.body_model_path(body_model)),

@@ -8,7 +8,7 @@ from bpy_extras.io_utils import ExportHelper
 
 # Plain-data tables (no torch, no numpy): the menus below are built from them when the
 # classes are defined.
-from ..core.export_formats import EXPORT_FORMATS
+from ..core.export_formats import EXPORT_FORMATS, INFLUENCE_CHOICES
 from ..core.garment_kinds import GARMENT_KINDS
 from .base import HardenedOperator
 
@@ -64,26 +64,32 @@ class D3HUMAN_OT_build_scene(HardenedOperator):
 
     @staticmethod
     def cache_dir(name: str) -> str:
-        """Beside the saved .blend, else a new folder among the add-on's user files."""
+        """Beside the saved .blend, else a new folder under the Cache Folder preference
+        (default: among the add-on's user files)."""
         import os
         import time
 
+        from ..preferences import get_preferences
         from ..scene.build import cache_folder
         from .base import _user_folder
 
+        prefs = get_preferences()
+        base = bpy.path.abspath(prefs.cache_dir) if prefs and prefs.cache_dir else _user_folder()
         return cache_folder(name) or os.path.join(
-            _user_folder(), "unsaved_builds", f"{name}-{time.strftime('%Y%m%d-%H%M%S')}")
+            base, "unsaved_builds", f"{name}-{time.strftime('%Y%m%d-%H%M%S')}")
 
     @staticmethod
-    def finish_build(job, scene, saved: bool) -> None:
-        """The objects of a finished `BuildJob` in `scene`, and the panel's status line."""
+    def finish_build(job, scene, saved: bool, rig: str = "body") -> None:
+        """The objects of a finished `BuildJob` in `scene` with rig `rig` (a
+        `core.rig_kinds` name), and the panel's status line."""
         from ..scene.build import create_objects
 
         if bpy.context.object is not None and bpy.context.object.mode != 'OBJECT':
             bpy.ops.object.mode_set(mode='OBJECT')
-        built = create_objects(job.prepared, scene=scene)
-        if scene.view_layers[0].objects.get(built.body.name) is not None:
-            bpy.context.view_layer.objects.active = built.body
+        built = create_objects(job.prepared, scene=scene, rig=rig)
+        active = built.controls or built.body
+        if scene.view_layers[0].objects.get(active.name) is not None:
+            bpy.context.view_layer.objects.active = active
         detail = "shape keys" if job.prepared.shape_keys else "a Mesh Cache"
         where = "" if saved else (f"; textures and caches in {job.cache_dir} (save the "
                                   ".blend before building to keep them beside it)")
@@ -107,18 +113,19 @@ class D3HUMAN_OT_build_scene(HardenedOperator):
                        {'AUTO': None, 'SHAPE_KEYS': True, 'MESH_CACHE': False}[self.detail],
                        unwrap_in_subprocesses=not bpy.app.background)
         scene, finish_build = context.scene, type(self).finish_build
+        rig = context.scene.d3human.rig.lower()
 
         def finish(settings, event):
             """On the main thread once the job is done: the objects, then the report."""
             if bpy.app.background:
-                return finish_build(job, scene, saved)
+                return finish_build(job, scene, saved, rig)
             # A timer has no window in its context (operators such as mode_set need one)
             # and no operator to report to: errors go to the panel and the log.
             windows = list(bpy.context.window_manager.windows)
             window = next((w for w in windows if w.scene == scene), windows[0])
             try:
                 with bpy.context.temp_override(window=window):
-                    finish_build(job, scene, saved)
+                    finish_build(job, scene, saved, rig)
                     bpy.ops.ed.undo_push(message="Build Scene")  # after the objects
             except Exception as exc:  # noqa: BLE001 - every failure must reach the user
                 from .base import _log_traceback
@@ -145,8 +152,10 @@ class D3HUMAN_OT_prepare_cloth(_NeedsReconstruction):
     bl_label = "Prepare Cloth Simulation"
     bl_options = {'REGISTER', 'UNDO'}
 
-    preset: EnumProperty(name="Garment", default="shirt", items=[
-        (kind.name, kind.label, kind.description) for kind in GARMENT_KINDS.values()])
+    preset: EnumProperty(name="Garment", default="AUTO", items=[
+        ("AUTO", "As Reconstructed", "Each piece as the build named it (shirt, shorts, "
+         "trousers, skirt or dress, from what it covers); a swapped garment as a shirt"),
+        *((kind.name, kind.label, kind.description) for kind in GARMENT_KINDS.values())])
     # Defaults: scene.cloth.DEFAULT_HUG and DEFAULT_PIN_WIDTH (tested to agree).
     tight: FloatProperty(name="Hugs Within", description="Garment vertices this close to "
                          "the body hug it; only hugging vertices near where the garment is "
@@ -161,6 +170,7 @@ class D3HUMAN_OT_prepare_cloth(_NeedsReconstruction):
                                          "garment", default=True)
 
     def run(self, context):
+        from ..scene.build import GARMENT_KIND
         from ..scene.cloth import prepare_cloth, preview_pins, read_pin_weights
 
         parts = active_reconstruction(context)
@@ -168,29 +178,44 @@ class D3HUMAN_OT_prepare_cloth(_NeedsReconstruction):
             bpy.ops.object.mode_set(mode='OBJECT')  # edit-mode data would undo the pins
         shares = []
         for garment in parts["garments"]:
-            prepare_cloth(garment, parts["body"], preset=self.preset, tight=self.tight,
+            kind = garment.get(GARMENT_KIND, "shirt") if self.preset == "AUTO" else self.preset
+            prepare_cloth(garment, parts["body"], preset=kind, tight=self.tight,
                           pin_width=self.pin_width)
-            shares.append(f"{garment.name} {100 * (read_pin_weights(garment) > 0).mean():.0f}%")
+            shares.append(f"{garment.name} ({kind}) "
+                          f"{100 * (read_pin_weights(garment) > 0).mean():.0f}% pinned")
         if self.preview_pins and parts["garments"]:
             active = context.active_object
             preview_pins(active if active in parts["garments"] else parts["garments"][0])
-        self.report({'INFO'}, "Pinned vertices: " + (", ".join(shares) or "no garment"))
+        self.report({'INFO'}, "Cloth: " + (", ".join(shares) or "no garment"))
         return {'FINISHED'}
 
 
 class D3HUMAN_OT_export(_NeedsReconstruction, ExportHelper):
-    """Export the rigged, animated avatar, or its meshes baked per frame (e.g. after a
-    cloth simulation)"""
+    """Export the rigged, animated avatar (as it is, or with an engine's axes, units and
+    bone weight limit), or its meshes baked per frame (e.g. after a cloth simulation)"""
 
     bl_idname = "d3human.export"
     bl_label = "Export Avatar"
 
     format: EnumProperty(name="Format", default="GLB", items=[
         (fmt.name.upper(), fmt.label, fmt.description) for fmt in EXPORT_FORMATS.values()])
+    max_influences: EnumProperty(
+        name="Bone Weights", default="PRESET",
+        description="Bone weights kept per vertex by an engine preset: the largest, "
+        "renormalised to sum to 1",
+        items=[("PRESET", "Preset's Own", ", ".join(
+            f"{fmt.preset.max_influences} for {fmt.label}" for fmt in EXPORT_FORMATS.values()
+            if fmt.preset))] + [(str(n), f"{n} per Vertex", f"Keep the {n} largest weights")
+                                for n in INFLUENCE_CHOICES])
     filename_ext = ""
     filter_glob: StringProperty(default=";".join(f"*{fmt.extension}"
                                                  for fmt in EXPORT_FORMATS.values()),
                                 options={'HIDDEN'})
+
+    def draw(self, context):
+        self.layout.prop(self, "format")
+        if EXPORT_FORMATS[self.format.lower()].preset is not None:
+            self.layout.prop(self, "max_influences")
 
     def run(self, context):
         import os
@@ -199,14 +224,18 @@ class D3HUMAN_OT_export(_NeedsReconstruction, ExportHelper):
 
         fmt = EXPORT_FORMATS[self.format.lower()]
         path = os.path.splitext(bpy.path.abspath(self.filepath))[0] + fmt.extension
-        export_reconstruction(active_reconstruction(context), fmt.name, path)
+        limit = None if fmt.preset is None or self.max_influences == "PRESET" \
+            else int(self.max_influences)
+        export_reconstruction(active_reconstruction(context), fmt.name, path,
+                              max_influences=limit)
         self.report({'INFO'}, f"Exported {path}")
         return {'FINISHED'}
 
 
 class D3HUMAN_OT_swap_garment(_NeedsReconstruction):
     """Dress the selected reconstruction in the garment of another result folder (same
-    body model): fitted to this body, free of collisions, skinned to this armature"""
+    body model): fitted to this body, free of collisions, skinned to this armature, with
+    the texture baked from that result's frames"""
 
     bl_idname = "d3human.swap_garment"
     bl_label = "Swap Garment"
@@ -218,6 +247,44 @@ class D3HUMAN_OT_swap_garment(_NeedsReconstruction):
 
     def invoke(self, context, event):
         return context.window_manager.invoke_props_dialog(self)
+
+    @staticmethod
+    def texture_dir(collection_name: str, results) -> str:
+        """Build Scene's cache folder of the collection (beside the .blend, else among the
+        add-on's user files), or a new temporary folder should that lie inside one of
+        `results` (their folders are only read)."""
+        import os
+        import tempfile
+
+        folder = os.path.abspath(D3HUMAN_OT_build_scene.cache_dir(collection_name))
+        for result in results:
+            root = os.path.abspath(result.path)
+            if os.path.commonpath([folder, root]) == root:
+                return tempfile.mkdtemp(prefix="d3human-swap-")
+        return folder
+
+    @classmethod
+    def garment_texture(cls, source, target, size: int, collection_name: str, name: str):
+        """(loop UVs, PNG path) of the source garment's texture baked from the source's own
+        sequence and written to `texture_dir`, or (None, why not)."""
+        import os
+
+        import cv2
+
+        from ..core.io.atomic import write_bytes
+        from ..core.io.layout import encode_png
+        from ..core.render.texture import bake_result_textures
+
+        if not size:
+            return None, "the Texture setting is None"
+        if source.sequence is None or source.K is None:
+            return None, f"{source.path} has no sequence to bake the garment's texture from"
+        baked = bake_result_textures(source, size, parts=("cloth",))["cloth"]
+        folder = cls.texture_dir(collection_name, (source, target))
+        os.makedirs(folder, exist_ok=True)
+        path = os.path.join(folder, f"{name}_albedo.png")
+        write_bytes(path, encode_png(cv2.cvtColor(baked.image, cv2.COLOR_RGB2BGR), path))
+        return baked.loop_uvs, path
 
     def run(self, context):
         import os
@@ -232,12 +299,22 @@ class D3HUMAN_OT_swap_garment(_NeedsReconstruction):
         target = load_result(result_path(collection))
         swapped = swap_between_results(source, target)
         name = f"{collection.name}_garment_from_{os.path.basename(os.path.normpath(self.source))}"
-        obj = add_swapped_garment(collection, swapped, target, name)
+        # The swap keeps the source garment's faces, so its UVs and texture carry over.
+        loop_uvs, texture = self.garment_texture(
+            source, target, int(context.scene.d3human.texture_size), collection.name, name)
+        obj = add_swapped_garment(collection, swapped, target, name, loop_uvs,
+                                  texture if loop_uvs is not None else None)
         if self.hide_own:
             for garment in parts["garments"]:
                 garment.hide_set(True)
                 garment.hide_render = True
         context.view_layer.objects.active = obj
+        if loop_uvs is None:
+            self.report({'WARNING'}, f"Swapped the garment onto '{collection.name}' with a "
+                                     f"flat material: {texture}")
+        else:
+            self.report({'INFO'}, f"Swapped the garment onto '{collection.name}', its texture "
+                                  f"in {texture}")
         return {'FINISHED'}
 
 

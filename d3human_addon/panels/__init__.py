@@ -123,7 +123,10 @@ class D3HUMAN_PT_reconstruct(_ReconstructPanel, bpy.types.Panel):
         layout.prop(settings, "result_dir")
         layout.prop(settings, "profile")
         layout.prop(settings, "device")
-        layout.prop(settings, "stages")
+        layout.row(align=True).prop(settings, "stages", expand=True)
+        col = layout.column(align=True)
+        for name in ("template_steps", "detail_steps", "resolution", "grid_cell"):
+            col.prop(settings, name)
         layout.prop(settings, "overrides")
         result = bpy.path.abspath(settings.result_dir)
         resumable = bool(result) and os.path.isdir(result) and any(
@@ -147,12 +150,16 @@ class D3HUMAN_PT_result(_ReconstructPanel, bpy.types.Panel):
 
     def draw(self, context):
         layout = self.layout
-        layout.prop(context.scene.d3human, "result_dir")
-        layout.prop(context.scene.d3human, "texture_size")
+        settings = context.scene.d3human
+        layout.prop(settings, "result_dir")
+        preview = result_preview(bpy.path.abspath(settings.result_dir))
+        if preview is not None and preview.icon_id:
+            layout.template_icon(icon_value=preview.icon_id, scale=8.0)
+        layout.prop(settings, "texture_size")
+        layout.prop(settings, "rig")
         layout.operator("d3human.build_scene", icon='OUTLINER_OB_ARMATURE')
-        if context.scene.d3human.job_stage == "build":
-            _draw_job(layout, context.scene.d3human, with_cancel=True)
-        layout.operator("d3human.export", icon='EXPORT')
+        if settings.job_stage == "build":
+            _draw_job(layout, settings, with_cancel=True)
 
 
 class D3HUMAN_PT_cloth_swap(_ReconstructPanel, bpy.types.Panel):
@@ -167,6 +174,49 @@ class D3HUMAN_PT_cloth_swap(_ReconstructPanel, bpy.types.Panel):
         layout.operator("d3human.swap_garment", icon='MOD_CLOTH')
         layout.operator("d3human.apply_motion", icon='ARMATURE_DATA')
         _draw_bone_map(layout.box(), context.scene.d3human)
+
+
+class D3HUMAN_PT_export(_ReconstructPanel, bpy.types.Panel):
+    bl_idname = "D3HUMAN_PT_export"
+    bl_label = "Export"
+    bl_parent_id = "D3HUMAN_PT_main"
+
+    def draw(self, context):
+        self.layout.operator("d3human.export", icon='EXPORT')
+
+
+# Thumbnails of result folders, keyed by file and modification time so a newer preview
+# replaces the old; a preview collection may load images while a panel draws.
+_previews = {"collection": None}
+
+
+def result_preview(folder: str):
+    """The newest preview image in `folder`/previews (a stage's overlay of the
+    reconstruction on the input) as a loaded `ImagePreview`, None when there is none."""
+    import glob
+    import os
+
+    images = glob.glob(os.path.join(folder, "previews", "overlay_*.png")) if folder else []
+    if not images:
+        return None
+    newest = max(images, key=os.path.getmtime)
+    key = f"{newest}:{os.path.getmtime(newest)}"
+    collection = _previews["collection"]
+    if collection is None:
+        import bpy.utils.previews
+
+        collection = _previews["collection"] = bpy.utils.previews.new()
+    if key not in collection:
+        collection.load(key, newest, 'IMAGE')
+    return collection[key]
+
+
+def release_previews() -> None:
+    if _previews["collection"] is not None:
+        import bpy.utils.previews
+
+        bpy.utils.previews.remove(_previews["collection"])
+        _previews["collection"] = None
 
 
 def _draw_bone_map(layout, settings) -> None:
@@ -212,5 +262,6 @@ class D3HUMAN_UL_bone_map(bpy.types.UIList):
             row.prop(item, "target", text="")
 
 
+# Registration order is the panels' order: the workflow's.
 CLASSES = (D3HUMAN_PT_main, D3HUMAN_PT_input, D3HUMAN_PT_reconstruct, D3HUMAN_PT_result,
-           D3HUMAN_PT_cloth_swap, D3HUMAN_UL_bone_map)
+           D3HUMAN_PT_cloth_swap, D3HUMAN_PT_export, D3HUMAN_UL_bone_map)

@@ -5,6 +5,13 @@ at a frame comes from the body model's canonical->posed transform T_j (the same 
 LBS uses): Blender poses a bone as M_pose = M_parent_pose (M_parent_rest^-1 M_rest) B,
 and we need M_pose = T_j M_rest, hence B_j = M_rest^-1 T_parent^-1 T_j M_rest (T_parent = I
 for the root). Blender's armature deformation with these bones is then exactly our LBS.
+
+An armature made by `scene.rig` may differ from the body model in two recorded ways (custom
+properties, read back by the functions here): its rest pose is the canonical one moved by
+REST_SHIFT (standing on the floor), and its bones may be renamed (BONE_NAMES, one per body
+bone). `animate_armature` and `rest_matrices` take the body model's names and canonical
+transforms either way: the shift is composed into the motion (T_j shift^-1), so posed
+vertices stay where the body model puts them.
 """
 
 from __future__ import annotations
@@ -13,6 +20,21 @@ import bpy
 import numpy as np
 
 MIN_BONE_LENGTH = 0.01  # metres; Blender deletes zero-length bones
+BONE_NAMES = "d3human_bones"  # the armature's name of each body-model bone, in order
+REST_SHIFT = "d3human_rest_shift"  # (3,) metres: armature rest = canonical + this
+
+
+def deform_names(armature_obj, bone_names: list[str]) -> list[str]:
+    """The armature's names of the body model's `bone_names` (themselves unless the
+    armature records others, BONE_NAMES)."""
+    names = armature_obj.get(BONE_NAMES)
+    return list(bone_names) if names is None else [str(n) for n in names]
+
+
+def rest_shift(armature_obj) -> np.ndarray:
+    """(3,) float64: how far the armature's rest pose is from canonical space (REST_SHIFT,
+    zero when unrecorded)."""
+    return np.array(armature_obj.get(REST_SHIFT, (0.0, 0.0, 0.0)), dtype=np.float64)
 
 
 def _bone_tails(parents: np.ndarray, heads: np.ndarray) -> np.ndarray:
@@ -67,10 +89,18 @@ def build_armature(name: str, bone_names: list[str], parents: np.ndarray,
     return obj
 
 
-def rest_matrices(armature_obj, bone_names: list[str]) -> np.ndarray:
-    """(J, 4, 4) float64 rest matrices of the bones in armature space."""
+def _armature_rest(armature_obj, names: list[str]) -> np.ndarray:
     bones = armature_obj.data.bones
-    return np.array([np.array(bones[name].matrix_local) for name in bone_names])
+    return np.array([np.array(bones[name].matrix_local) for name in names])
+
+
+def rest_matrices(armature_obj, bone_names: list[str]) -> np.ndarray:
+    """(J, 4, 4) float64 rest matrices of the body model's `bone_names` in canonical space
+    (armature space less REST_SHIFT; for any other armature, its own bones in armature
+    space)."""
+    rest = _armature_rest(armature_obj, deform_names(armature_obj, bone_names))
+    rest[:, :3, 3] -= rest_shift(armature_obj)
+    return rest
 
 
 def _matrix_to_quaternion(rot: np.ndarray) -> np.ndarray:
@@ -113,10 +143,16 @@ def animate_armature(armature_obj, bone_names: list[str], parents: np.ndarray,
                      name: str = "motion"):
     """Key every bone at every frame with the layered-action API (Blender 4.4+).
 
-    Frame k of the motion is Blender frame `first_frame + k`.
+    Frame k of the motion is Blender frame `first_frame + k`. `bone_names` are the body
+    model's and `bone_transforms` (N, J, 4, 4) canonical -> posed, whatever the armature
+    renamed or shifted (module docstring).
     """
     parents = np.asarray(parents, dtype=np.int64)
-    basis = pose_basis(bone_transforms, parents, rest_matrices(armature_obj, bone_names))
+    bone_names = deform_names(armature_obj, bone_names)
+    unshift = np.eye(4)
+    unshift[:3, 3] = -rest_shift(armature_obj)
+    basis = pose_basis(np.asarray(bone_transforms, dtype=np.float64) @ unshift, parents,
+                       _armature_rest(armature_obj, bone_names))
     count, joints = basis.shape[:2]
     frames = np.arange(first_frame, first_frame + count, dtype=np.float64)
     flat = basis.reshape(-1, 4, 4)
@@ -150,6 +186,18 @@ def animate_armature(armature_obj, bone_names: list[str], parents: np.ndarray,
     armature_obj.animation_data.action = action
     armature_obj.animation_data.action_slot = slot
     return action
+
+
+def assign_bone_collections(armature_obj, groups: dict[str, str],
+                            hidden: tuple[str, ...] = ()) -> None:
+    """Put each bone named in `groups` (bone -> collection name) into that bone collection,
+    made in the order the names first appear; those named in `hidden` start hidden."""
+    data = armature_obj.data
+    for bone, group in groups.items():
+        collection = data.collections.get(group) or data.collections.new(group)
+        collection.assign(data.bones[bone])
+    for collection in data.collections:
+        collection.is_visible = collection.name not in hidden
 
 
 def bind_to_armature(mesh_obj, armature_obj) -> None:

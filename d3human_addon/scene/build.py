@@ -15,13 +15,14 @@ import bpy
 import numpy as np
 
 from . import armature, camera, materials, objects
-from .build_job import garment_components  # noqa: F401 - part of this module's API
+from . import rig as rigging
 
 CLOTH_COLOR = (0.45, 0.3, 0.75, 1.0)
 BODY_COLOR = (0.85, 0.64, 0.5, 1.0)
 
 
 ROLE = "d3human_role"  # custom property telling operators what an object is
+GARMENT_KIND = "d3human_garment_kind"  # a garment's core.garment_kinds name, as built
 # Custom properties of the collection naming its result folder: absolute, and relative to
 # the .blend ('//...') where the file has a place; `result_path` tries the relative one
 # first, so a project folder moved as a whole and a .blend saved elsewhere both keep it.
@@ -85,6 +86,7 @@ class BuiltScene:
     body: object
     garments: list = field(default_factory=list)
     camera: object = None
+    controls: object = None  # the Rigify control rig, for rig="rigify"
 
 
 def _flat_material(name: str, color) -> bpy.types.Material:
@@ -97,14 +99,28 @@ def _flat_material(name: str, color) -> bpy.types.Material:
     return material
 
 
-def add_swapped_garment(collection, swapped, result_b, name: str):
+def add_swapped_garment(collection, swapped, result_b, name: str,
+                        loop_uvs: np.ndarray | None = None, texture_path: str | None = None):
     """A garment (a `core.body.garment_swap.SwappedGarment`) bound to the armature of the
-    reconstruction in `collection`; it animates with it and can be simulated."""
+    reconstruction in `collection`; it animates with it and can be simulated.
+
+    loop_uvs: (F*3, 2) UVs of its faces (the source garment's: the swap keeps them);
+    texture_path: the PNG they map, shown by an image material (stored relative to the
+    .blend when it is saved); without both, the flat cloth material.
+    """
     parts = reconstruction_parts(collection)
-    obj = objects.mesh_object(name, swapped.verts, swapped.faces, collection)
-    objects.set_vertex_groups(obj, result_b.bone_names, swapped.weights)
+    rig = parts["armature"]
+    obj = objects.mesh_object(name, swapped.verts + armature.rest_shift(rig), swapped.faces,
+                              collection)
+    objects.set_vertex_groups(obj, armature.deform_names(rig, result_b.bone_names),
+                              swapped.weights)
     armature.bind_to_armature(obj, parts["armature"])
-    materials.assign_material(obj, _flat_material("d3human_cloth", CLOTH_COLOR))
+    if loop_uvs is not None and texture_path is not None:
+        materials.set_uvs(obj, loop_uvs)
+        materials.assign_material(obj, materials.image_material(
+            obj.name, _stored_path(texture_path, bool(bpy.data.filepath))))
+    else:
+        materials.assign_material(obj, _flat_material("d3human_cloth", CLOTH_COLOR))
     obj[ROLE] = "garment"
     return obj
 
@@ -131,12 +147,13 @@ def _stored_path(path: str, relative: bool) -> str:
 
 
 def create_objects(prepared, with_camera: bool = True, blend_path: str | None = None,
-                   scene=None) -> BuiltScene:
+                   scene=None, rig: str = "body") -> BuiltScene:
     """The Blender objects of a `scene.build_job.PreparedBuild`, in a new collection of
     `scene` (default: the current one) named as it was prepared (on the main thread: it
     is all bpy). Texture and Mesh Cache paths are stored relative to the open .blend
     ('//') when it is saved and is the one meant (`blend_path` None or the open file);
-    saving an unsaved .blend makes them relative too."""
+    saving an unsaved .blend makes them relative too. `rig`: a `core.rig_kinds` name
+    (`scene.rig`); the armature's rest pose stands on the floor (`prepared.rest_shift`)."""
     result = prepared.result
     scene = scene or bpy.context.scene
     relative = bool(bpy.data.filepath) and (
@@ -148,17 +165,18 @@ def create_objects(prepared, with_camera: bool = True, blend_path: str | None = 
         path = prepared.textures.get(part)
         mats[part] = _flat_material(f"d3human_{part}", color) if path is None else \
             materials.image_material(f"{name}_{part}", _stored_path(path, relative))
-    rig = armature.build_armature(f"{name}_armature", result.bone_names, result.parents,
-                                  result.rest_joints, collection)
-    armature.animate_armature(rig, result.bone_names, result.parents,
+    deform = rigging.deform_armature(f"{name}_armature", result, prepared.rest_shift,
+                                     collection, rig)
+    armature.animate_armature(deform, result.bone_names, result.parents,
                               result.bone_transforms, name=f"{name}_motion")
-    rig[ROLE] = "armature"
-    built = BuiltScene(collection, rig, None)
+    deform[ROLE] = "armature"
+    built = BuiltScene(collection, deform, None)
+    groups = armature.deform_names(deform, result.bone_names)
     for mesh in prepared.meshes:
         obj = objects.mesh_object(mesh.name.replace(prepared.name, name, 1), mesh.verts,
                                   mesh.faces, collection)
-        objects.set_vertex_groups(obj, result.bone_names, mesh.weights)
-        armature.bind_to_armature(obj, rig)
+        objects.set_vertex_groups(obj, groups, mesh.weights)
+        armature.bind_to_armature(obj, deform)
         materials.assign_material(obj, mats[mesh.part])
         if mesh.loop_uvs is not None:
             materials.set_uvs(obj, mesh.loop_uvs)
@@ -167,10 +185,17 @@ def create_objects(prepared, with_camera: bool = True, blend_path: str | None = 
         elif mesh.pc2_path is not None:
             objects.add_mesh_cache(obj, _stored_path(mesh.pc2_path, relative))
         obj[ROLE] = mesh.role
+        if mesh.kind is not None:
+            obj[GARMENT_KIND] = mesh.kind
         if mesh.role == "body":
             built.body = obj
         else:
             built.garments.append(obj)
+    if rig == "rigify":
+        built.controls, metarig = rigging.add_rigify_controls(
+            deform, result, next(m.verts for m in prepared.meshes if m.role == "body"),
+            collection, name, scene)
+        built.controls[ROLE], metarig[ROLE] = "controls", "metarig"
     record_result_path(collection, str(result.path), blend_path)
     scene.frame_start, scene.frame_end = 0, result.frames - 1
     scene.render.fps = max(1, int(round(result.fps)))
@@ -183,8 +208,8 @@ def create_objects(prepared, with_camera: bool = True, blend_path: str | None = 
 
 def build_scene(result, name: str = "reconstruction", cache_dir: str | None = None,
                 with_camera: bool = True, texture_size: int = 1024,
-                blend_path: str | None = None, shape_keys: bool | None = None
-                ) -> BuiltScene:
+                blend_path: str | None = None, shape_keys: bool | None = None,
+                rig: str = "body") -> BuiltScene:
     """Objects for a `core.io.result.ResultFolder`, in a new collection (a rebuild makes
     `name.001` beside the first, leaving it as it was), all in the calling thread (the
     Build Scene operator runs the slow half as a `scene.build_job.BuildJob`).
@@ -198,15 +223,17 @@ def build_scene(result, name: str = "reconstruction", cache_dir: str | None = No
             cache folder and the collection's relative result path.
         shape_keys: the per-frame detail as shape keys rather than a Mesh Cache (see
             `scene.build_job`); None: shape keys up to SHAPE_KEY_MAX_FRAMES frames.
+        rig: "body", "mixamo", "unreal" or "rigify" (`core.rig_kinds`, `scene.rig`).
     Frame k of the sequence is Blender frame k.
     """
     from .build_job import prepare_build
 
+    rigging.bone_names_and_groups(result, rig)  # a wrong rig fails before the slow part
     name = objects.unique_collection_name(name)
     if cache_dir is None:
         cache_dir = cache_folder(name, blend_path) or tempfile.mkdtemp(prefix="d3human-build-")
     prepared = prepare_build(result, name, cache_dir, texture_size, shape_keys)
-    return create_objects(prepared, with_camera, blend_path)
+    return create_objects(prepared, with_camera, blend_path, rig=rig)
 
 
 def _camera(result, name, collection):

@@ -32,11 +32,12 @@ def use_shape_keys(frames: int) -> bool:
 
 @dataclass
 class PreparedMesh:
-    """One mesh object to make. verts (V, 3) float rest shape, canonical space, metres;
+    """One mesh object to make. verts (V, 3) float rest shape, metres, canonical space
+    moved by the build's rest_shift (on the floor);
     faces (F, 3) int; weights (V, J) skinning weights; part: "body" or "cloth" (its
     material); loop_uvs (F*3, 2) or None; detail (N, V, 3) per-frame offsets from verts
     (shape keys), or pc2_path naming the Mesh Cache file written; None for both without
-    detail."""
+    detail. kind: a garment's `core.garment_kinds` name (its cloth preset)."""
 
     name: str
     role: str
@@ -47,11 +48,15 @@ class PreparedMesh:
     loop_uvs: np.ndarray | None = None
     detail: np.ndarray | None = None
     pc2_path: str | None = None
+    kind: str | None = None
 
 
 @dataclass
 class PreparedBuild:
-    """Everything `scene.build.create_objects` needs. textures: part -> PNG path."""
+    """Everything `scene.build.create_objects` needs. textures: part -> PNG path.
+    rest_shift: (3,) metres, what moved the meshes' rest shapes (and their PC2 caches) from
+    canonical space onto the floor (`core.body.skeleton_layout.floor_shift` of the body);
+    the armature's rest pose moves with them."""
 
     result: object
     name: str
@@ -59,16 +64,19 @@ class PreparedBuild:
     shape_keys: bool
     meshes: list[PreparedMesh] = field(default_factory=list)
     textures: dict[str, str] = field(default_factory=dict)
+    rest_shift: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
-def garment_components(faces: np.ndarray) -> list[np.ndarray]:
-    """Face indices of each connected piece of the garment (e.g. shirt and shorts), largest
-    first."""
-    from ..core.geometry.regions import connected_components
+def garment_pieces(result, cloth_texture=None):
+    """The garment's pieces (`core.body.garment_pieces.OutfitPieces`): its connected parts,
+    each cut at a seam where its texture (a `core.render.texture.BakedTexture`, when
+    baked) changes colour, e.g. a shirt joined to shorts; with each piece's kind."""
+    from ..core.body.garment_pieces import face_colours, split_outfit
 
-    count, labels = connected_components(faces)
-    pieces = [np.flatnonzero(labels == c) for c in range(count)]
-    return sorted(pieces, key=len, reverse=True)
+    colours = None if cloth_texture is None else \
+        face_colours(cloth_texture.loop_uvs, cloth_texture.image)
+    return split_outfit(result.cloth_verts, result.cloth_faces, result.cloth_weights,
+                        result.bone_names, result.parents, result.rest_joints, colours)
 
 
 def bakes_textures(result, texture_size: int) -> bool:
@@ -82,18 +90,27 @@ def prepare_steps(result, texture_size: int) -> int:
     return (bake_steps(result.frames) if bakes_textures(result, texture_size) else 0) + 1
 
 
-def _meshes(result, name: str, body_uvs, cloth_uvs) -> list[PreparedMesh]:
-    """The body and one mesh per garment piece, with the detail as offsets."""
+def _meshes(result, name: str, body_texture, cloth_texture) -> list[PreparedMesh]:
+    """The body and one mesh per garment piece, named by its kind, with the detail as
+    offsets."""
     body = PreparedMesh(f"{name}_body", "body", result.body_verts, result.body_faces,
-                        result.body_weights, "body", body_uvs, result.body_detail)
+                        result.body_weights, "body",
+                        None if body_texture is None else body_texture.loop_uvs,
+                        result.body_detail)
     meshes = [body]
-    for k, piece in enumerate(garment_components(result.cloth_faces)):
+    pieces = garment_pieces(result, cloth_texture)
+    for k, kind in enumerate(pieces.kinds):
+        piece = np.flatnonzero(pieces.labels == k)
         used, local = np.unique(result.cloth_faces[piece], return_inverse=True)
+        same = [j for j, other in enumerate(pieces.kinds) if other == kind]
+        label = f"garment_{k}" if kind is None else \
+            kind if len(same) == 1 else f"{kind}_{same.index(k)}"
         meshes.append(PreparedMesh(
-            f"{name}_garment_{k}", "garment", result.cloth_verts[used], local.reshape(-1, 3),
+            f"{name}_{label}", "garment", result.cloth_verts[used], local.reshape(-1, 3),
             result.cloth_weights[used], "cloth",
-            None if cloth_uvs is None else cloth_uvs.reshape(-1, 3, 2)[piece].reshape(-1, 2),
-            None if result.cloth_detail is None else result.cloth_detail[:, used]))
+            None if cloth_texture is None else
+            cloth_texture.loop_uvs.reshape(-1, 3, 2)[piece].reshape(-1, 2),
+            None if result.cloth_detail is None else result.cloth_detail[:, used], kind=kind))
     return meshes
 
 
@@ -136,8 +153,12 @@ def prepare_build(result, name: str, cache_dir: str, texture_size: int = 1024,
             _write_png(path, texture.image)
             written.append(path)
             prepared.textures[part] = path
-        prepared.meshes = _meshes(result, name, *(baked[part].loop_uvs if part in baked
-                                                  else None for part in ("body", "cloth")))
+        prepared.meshes = _meshes(result, name, baked.get("body"), baked.get("cloth"))
+        from ..core.body.skeleton_layout import floor_shift
+
+        prepared.rest_shift = floor_shift(result.body_verts)
+        for mesh in prepared.meshes:
+            mesh.verts = np.asarray(mesh.verts, np.float64) + prepared.rest_shift
         for mesh in prepared.meshes:
             if mesh.detail is not None and not shape_keys:
                 from ..core.io.pc2 import write_pc2

@@ -3,8 +3,9 @@
 import bpy
 import pytest
 
+# In the order they are drawn: the workflow's.
 PANELS = ["D3HUMAN_PT_main", "D3HUMAN_PT_input", "D3HUMAN_PT_reconstruct",
-          "D3HUMAN_PT_result", "D3HUMAN_PT_cloth_swap"]
+          "D3HUMAN_PT_result", "D3HUMAN_PT_cloth_swap", "D3HUMAN_PT_export"]
 OPERATORS = ["install_dependencies", "check_environment", "validate_sequence", "import_video",
              "prepare_video", "import_part", "reconstruct", "cancel_reconstruction", "build_scene",
              "prepare_cloth", "export", "swap_garment", "apply_motion", "bone_map",
@@ -74,6 +75,74 @@ def test_every_panel_draws(addon_module, running):
     assert ("operator", "d3human.prepare_video") in calls
     assert ("prop", "device") in calls and ("prop", "overrides") in calls
     assert any(kind == "progress" for kind, _ in calls) == running
+
+
+def test_panels_follow_the_workflow_and_settings_are_widgets(addon_module):
+    import importlib
+
+    panels = importlib.import_module(addon_module + ".panels")
+    order = [cls.__name__ for cls in panels.CLASSES if issubclass(cls, bpy.types.Panel)]
+    assert order == PANELS
+    assert [getattr(bpy.types, name).bl_label for name in PANELS[1:]] == \
+        ["Input", "Reconstruct", "Result", "Cloth & Swap", "Export"]
+    props = bpy.context.scene.d3human.bl_rna.properties
+    assert props["stages"].is_enum_flag
+    assert {item.identifier for item in props["stages"].enum_items} == {"template", "detail"}
+    for name, kind in (("template_steps", "INT"), ("detail_steps", "INT"),
+                       ("resolution", "INT"), ("grid_cell", "FLOAT")):
+        assert props[name].type == kind, name
+
+
+def _texts():
+    """(where, text) of every tooltip the add-on shows: operators, their properties, the
+    scene settings and the preferences."""
+    from bl_ext.user_default.d3human import preferences
+
+    for name in OPERATORS:
+        rna = getattr(bpy.ops.d3human, name).get_rna_type()
+        yield name, rna.description
+        for prop in rna.properties:
+            yield f"{name}.{prop.identifier}", prop.description
+    for owner in (bpy.context.scene.d3human.bl_rna,
+                  preferences.D3HUMAN_AP_preferences.bl_rna):
+        for prop in owner.properties:
+            yield prop.identifier, prop.description
+
+
+def test_tooltips_are_one_clean_line(addon_module):
+    texts = list(_texts())
+    assert len(texts) > 50
+    for where, text in texts:
+        assert "\n" not in text and "  " not in text, (where, text)
+        assert ".py" not in text and "core/" not in text, (where, text)
+    described = dict(texts)
+    assert described["prepare_cloth"].startswith("Simulate the garments as cloth")
+
+
+def test_result_panel_shows_the_newest_preview(addon_module, tmp_path):
+    import importlib
+    import os
+
+    import numpy as np
+
+    panels = importlib.import_module(addon_module + ".panels")
+    assert panels.result_preview(str(tmp_path)) is None
+    (tmp_path / "previews").mkdir()
+
+    def overlay(name, age):
+        image = bpy.data.images.new(name, 8, 8)
+        image.pixels.foreach_set(np.ones(8 * 8 * 4, np.float32))
+        path = tmp_path / "previews" / f"{name}.png"
+        image.filepath_raw, image.file_format = str(path), 'PNG'
+        image.save()
+        os.utime(path, (age, age))
+
+    overlay("overlay_000003", 1000)
+    first = panels.result_preview(str(tmp_path))
+    assert first is not None and panels.result_preview(str(tmp_path)) == first  # loaded once
+    overlay("overlay_000001", 2000)  # a later stage's preview, of an earlier frame
+    newer = panels.result_preview(str(tmp_path))
+    assert newer != first and len(panels._previews["collection"]) == 2
 
 
 def test_register_unregister_three_times_leaves_nothing(addon_module):

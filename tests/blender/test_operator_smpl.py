@@ -40,7 +40,9 @@ def preferences(addon_module):
 def _point_scene_at(seq, result):
     settings = bpy.context.scene.d3human
     settings.sequence_dir, settings.result_dir = str(seq), str(result)
-    settings.device, settings.stages = "cpu", "template,detail"
+    settings.device, settings.stages = "cpu", {"template", "detail"}
+    settings.template_steps = settings.detail_steps = settings.resolution = 0
+    settings.grid_cell = 0.0
     settings.overrides = OVERRIDES
     settings.texture_size = "0"
     assert bpy.ops.d3human.validate_sequence() == {'FINISHED'}
@@ -131,12 +133,21 @@ def test_the_panel_request_takes_each_setting_from_its_one_source(addon_module, 
     preferences.cache_dir = str(tmp_path / "cache")
     preferences.device = "cpu"
     settings = _point_scene_at(seq, tmp_path / "result")
-    settings.profile, settings.stages = "standard", "detail"
+    settings.profile, settings.stages = "standard", {"detail"}
     settings.device = "PREFERENCES"
+    # The typed fields give their settings (0: the profile's); the free text wins.
+    settings.template_steps, settings.detail_steps, settings.grid_cell = 40, 7, 0.045
     request = request_from_scene(bpy.context.scene)
     assert (request.sequence, request.out) == (seq, tmp_path / "result")
     assert (request.profile, request.stages, request.device) == ("standard", ("detail",), "cpu")
     assert request.overrides["detail"]["steps"] == 2 and request.overrides["steps"] == 12
+    assert request.overrides["grid"]["cell"] == pytest.approx(0.03)
+    settings.overrides = "grid.margin=0.1"
+    typed = request_from_scene(bpy.context.scene).overrides
+    assert (typed["steps"], typed["detail"]["steps"]) == (40, 7)
+    assert typed["grid"] == {"cell": pytest.approx(0.045), "margin": pytest.approx(0.1)}
+    assert "resolution" not in typed
+    settings.overrides = OVERRIDES
     assert request.body_model_path == model
     assert request.perceptual_weights == tmp_path / "mobilenet.pth"
     assert request.cache_dir == tmp_path / "cache"

@@ -107,7 +107,9 @@ def test_reconstruct_operator_runs_a_real_job_in_background_mode(addon_module, c
                      "--samples", "4"]) == 0
     settings = bpy.context.scene.d3human
     settings.sequence_dir, settings.result_dir = str(seq), str(result)
-    settings.device, settings.stages = "cpu", "template,detail"
+    settings.device, settings.stages = "cpu", {"template", "detail"}
+    settings.template_steps = settings.detail_steps = settings.resolution = 0
+    settings.grid_cell = 0.0
     settings.overrides = ("steps=12 resolution=64 frames_per_step=2 grid.cell=0.03 "
                           "grid.margin=0.09 extract.previews=1 detail.steps=3")
     assert bpy.ops.d3human.validate_sequence() == {'FINISHED'} and settings.sequence_valid

@@ -215,6 +215,22 @@ def test_unsaved_blend_caches_go_to_a_user_folder_it_reports(addon_module, clean
     assert "unsaved_builds" in path
 
 
+def test_unsaved_blend_caches_go_under_the_cache_folder_preference(addon_module, clean_scene,
+                                                                   result_dir, tmp_path):
+    prefs = bpy.context.preferences.addons[addon_module].preferences
+    prefs.cache_dir = str(tmp_path / "cache")
+    try:
+        settings = bpy.context.scene.d3human
+        settings.result_dir, settings.texture_size = str(result_dir), "0"
+        assert bpy.ops.d3human.build_scene(detail='MESH_CACHE') == {'FINISHED'}
+    finally:
+        prefs.cache_dir = ""
+    (collection,) = reconstructions()
+    body = next(o for o in collection.objects if o.get("d3human_role") == "body")
+    path = body.modifiers[0].filepath
+    assert path.startswith(str(tmp_path / "cache" / "unsaved_builds")) and os.path.isfile(path)
+
+
 def test_build_blend_writes_caches_beside_the_blend_with_relative_paths(result_dir,
                                                                          tmp_path):
     out = tmp_path / "shot" / "scene.blend"

@@ -172,11 +172,12 @@ def test_skirt_swings_from_its_waistband_without_entering_the_body(clean_scene):
 
 
 def test_cloth_menu_and_settings_are_the_garment_kinds(addon_module, clean_scene):
-    """The operator's menu (of the installed extension) lists the kinds, and each kind's
-    settings are what the cloth modifier gets."""
+    """The operator's menu (of the installed extension) lists "As Reconstructed" (the
+    default) and the kinds, and each kind's settings are what the cloth modifier gets."""
     rna = bpy.ops.d3human.prepare_cloth.get_rna_type().properties
     items = rna["preset"].enum_items
-    assert [(i.identifier, i.name, i.description) for i in items] == \
+    assert rna["preset"].default == "AUTO" and items[0].identifier == "AUTO"
+    assert [(i.identifier, i.name, i.description) for i in items[1:]] == \
         [(k.name, k.label, k.description) for k in GARMENT_KINDS.values()]
     assert rna["pin_width"].default == pytest.approx(cloth.DEFAULT_PIN_WIDTH)
     assert rna["tight"].default == pytest.approx(cloth.DEFAULT_HUG)
@@ -240,3 +241,29 @@ def test_operator_pins_every_garment_and_previews_headless(addon_module, clean_s
             assert obj.vertex_groups.active.name == cloth.PIN_GROUP and obj.mode == 'OBJECT'
         shares.append([(cloth.read_pin_weights(obj) > 0).mean() for obj in garments])
     assert shares[0][0] == shares[0][1] and 0 < shares[0][0] < shares[1][0] < 0.25, shares
+
+
+def test_operator_as_reconstructed_gives_each_piece_its_kind(addon_module, clean_scene):
+    """'As Reconstructed' simulates each piece with the settings of the kind the build
+    named; a garment the build did not name (a swapped one) gets the shirt's."""
+    from d3human_addon.scene.build import GARMENT_KIND, ROLE
+
+    collection = objects.ensure_collection("reconstruction")
+    rig = armature.build_armature("rig", ["root"], np.array([-1]), np.zeros((1, 3)),
+                                  collection)
+    body = objects.mesh_object("body", *body_mesh(), collection)
+    garments = [objects.mesh_object(f"garment_{k}", *skirt_mesh(), collection)
+                for k in range(3)]
+    rig[ROLE], body[ROLE] = "armature", "body"
+    for obj in [body] + garments:
+        objects.set_vertex_groups(obj, ["root"], np.ones((len(obj.data.vertices), 1)))
+        armature.bind_to_armature(obj, rig)
+    for obj, kind in zip(garments, ("skirt", "trousers", None)):
+        obj[ROLE] = "garment"
+        if kind:
+            obj[GARMENT_KIND] = kind
+    bpy.context.view_layer.objects.active = garments[0]
+    assert bpy.ops.d3human.prepare_cloth(preset="AUTO", preview_pins=False) == {'FINISHED'}
+    masses = [obj.modifiers["Cloth"].settings.mass for obj in garments]
+    expected = [GARMENT_KINDS[k].cloth.mass for k in ("skirt", "trousers", "shirt")]
+    assert len(set(expected)) == 3 and masses == pytest.approx(expected), masses

@@ -123,3 +123,29 @@ def test_mesh_cache_detail_is_skinned_by_the_armature(clean_scene, tmp_path):
         clean_scene.frame_set(frame)
         expected = lbs(verts + offsets[frame], weights, T[frame])
         assert np.abs(evaluated_world_verts(body) - expected).max() < 1e-4, frame
+
+
+def test_a_shifted_renamed_armature_poses_like_the_body_model(clean_scene):
+    """An armature whose rest pose is moved (REST_SHIFT) and whose bones are renamed
+    (BONE_NAMES) takes the body model's names and canonical transforms and poses the
+    moved rest mesh exactly where LBS puts the canonical one."""
+    rng = np.random.default_rng(3)
+    names, parents, joints = skeleton()
+    frames, shift = 3, np.array([0.0, 0.0, 0.8])
+    T = rigid_chain(rng, parents, joints, frames)
+    verts = joints[rng.integers(0, 5, 200)] + rng.normal(scale=0.05, size=(200, 3))
+    weights = rng.dirichlet(np.ones(5) * 0.5, size=200)
+    renamed = [f"engine_{n}" for n in names]
+    collection = objects.ensure_collection("rig")
+    rig = armature.build_armature("moved", renamed, parents, joints + shift, collection)
+    rig[armature.BONE_NAMES], rig[armature.REST_SHIFT] = renamed, list(shift)
+    assert armature.deform_names(rig, names) == renamed
+    assert np.allclose(armature.rest_matrices(rig, names)[:, :3, 3], joints, atol=1e-6)
+    armature.animate_armature(rig, names, parents, T)
+    body = objects.mesh_object("body", verts + shift, np.array([[0, 1, 2]]), collection)
+    objects.set_vertex_groups(body, renamed, weights, prune_below=0.0)
+    armature.bind_to_armature(body, rig)
+    for frame in range(frames):
+        clean_scene.frame_set(frame)
+        assert np.abs(evaluated_world_verts(body) - lbs(verts, weights, T[frame])).max() \
+            < 1e-4, frame

@@ -39,10 +39,13 @@ def garment_detail(result, obj):
     """The detail of one garment piece, matched to the cloth template by position."""
     from scipy.spatial import cKDTree
 
+    from d3human_addon.scene.armature import rest_shift
+
     rest = np.empty(len(obj.data.vertices) * 3)
     obj.data.vertices.foreach_get("co", rest)
-    _, index = cKDTree(result.cloth_verts).query(rest.reshape(-1, 3))
-    return rest.reshape(-1, 3), index
+    rest = rest.reshape(-1, 3) - rest_shift(obj.parent)  # canonical: the rest is on the floor
+    _, index = cKDTree(result.cloth_verts).query(rest)
+    return rest, index
 
 
 def test_the_default_is_shape_keys_up_to_the_limit():

@@ -2,9 +2,13 @@
 
 UVs come from xatlas. Every texel of the UV layout is located on the mesh (rasterized in
 UV space with the same rasterizer), followed into each posed frame, tested for visibility
-against a depth render of the whole posed scene (the garment hides the body), and coloured
-from the frame, weighted by how squarely the camera sees it. Texels never seen (the body
-under the garment) are filled from their neighbours.
+against a depth render of the whole posed scene (the garment hides the body) and, where the
+sequence has label masks, against the frame's labels (the body takes colour only from body
+pixels, the garment only from clothing pixels, both away from label edges), and coloured from
+the frame, weighted by how squarely the camera sees it. Texels never seen (the body under the
+garment) take the colours of the seen ones interpolated over the mesh (harmonic on its edge
+graph), so they are filled from the nearest visible skin rather than from whatever lies next
+to them in the UV layout; only the gutter between UV islands is dilated in image space.
 """
 
 from __future__ import annotations
@@ -24,6 +28,9 @@ from .rasterizer import get_rasterizer
 from .shading import rasterize_mesh, vertex_normals
 
 DEPTH_TOLERANCE_M = 0.01
+# Pixels this close to another label are not trusted to show the labelled surface.
+LABEL_MARGIN_PX = 2
+PARTS = ("body", "cloth")
 _log = logging.getLogger("d3human")
 
 
@@ -165,11 +172,88 @@ def _corner_blend(corners: np.ndarray, bary: np.ndarray, count: int):
     return csr_matrix((bary.ravel(), (rows, corners.ravel())), shape=(len(corners), count))
 
 
+def _mesh_laplacian(faces: np.ndarray, count: int):
+    """(V, V) sparse graph Laplacian (degree minus adjacency) of the mesh's edges."""
+    from scipy.sparse import coo_matrix, diags
+
+    pairs = np.asarray(faces, np.int64)[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    rows, cols = np.concatenate([pairs[:, 0], pairs[:, 1]]), \
+        np.concatenate([pairs[:, 1], pairs[:, 0]])
+    adjacency = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(count, count)).tocsr()
+    adjacency.data[:] = 1.0  # an edge shared by two faces counts once
+    adjacency.setdiag(0)
+    adjacency.eliminate_zeros()
+    return diags(np.asarray(adjacency.sum(axis=1)).ravel()) - adjacency
+
+
+def harmonic_fill(values: np.ndarray, known: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Per-vertex values with the unknown ones solved for as a harmonic function on the
+    mesh's edge graph (each the mean of its neighbours) that keeps the known ones.
+
+    Args:
+        values: (V, C) float, read only where `known` (V,) bool is true.
+        faces: (F, 3) int triangles over the V vertices.
+    Returns:
+        (V, C) float64. A connected part with no known vertex gets the mean known value
+        (all zeros when nothing is known).
+    """
+    from scipy.sparse import identity
+    from scipy.sparse.linalg import spsolve
+
+    values = np.asarray(values, np.float64).reshape(len(known), -1)
+    out = values.copy()
+    if known.all() or not known.any():
+        return out if known.all() else np.zeros_like(out)
+    unknown = ~known
+    laplacian = _mesh_laplacian(faces, len(known)).tocsr()
+    # A small pull to the mean keeps parts with no known vertex solvable (they get the
+    # mean) and moves the others by a negligible amount.
+    eps, mean = 1e-8, values[known].mean(axis=0)
+    system = laplacian[unknown][:, unknown] + eps * identity(int(unknown.sum()))
+    rhs = eps * mean - laplacian[unknown][:, known] @ values[known]
+    solved = spsolve(system.tocsc(), rhs)
+    out[unknown] = np.asarray(solved).reshape(-1, values.shape[1])
+    return out
+
+
+def _fill_unseen_texels(color: np.ndarray, seen: np.ndarray, blend,
+                        faces: np.ndarray) -> np.ndarray:
+    """(T, 3) texel colours with the unseen texels given the blend of their face's corner
+    colours, the corners' colours being the seen texels' averaged onto the vertices and
+    `harmonic_fill`ed where too few seen texels touch a vertex."""
+    support = np.asarray(blend.sum(axis=0)).ravel()
+    seen_blend = blend[seen]
+    seen_support = np.asarray(seen_blend.sum(axis=0)).ravel()
+    vertex = (seen_blend.T @ color[seen]) / seen_support.clip(1e-12)[:, None]
+    known = (support > 0) & (seen_support >= 0.5 * support)
+    if not known.any():  # only slivers of seen texels: take whatever touches a vertex
+        known = seen_support > 0
+    vertex = harmonic_fill(vertex, known, faces)
+    out = color.copy()
+    out[~seen] = blend[~seen] @ vertex
+    return out
+
+
+def label_pixels(masks: np.ndarray, label: int, margin: int = LABEL_MARGIN_PX) -> np.ndarray:
+    """(N, H, W) bool: the pixels of (N, H, W) uint8 label maps that hold `label` and have
+    no other label within `margin` pixels (in x, y or both)."""
+    import cv2
+
+    masks = np.asarray(masks)
+    allowed = masks == label
+    if margin <= 0:
+        return allowed
+    kernel = np.ones((2 * margin + 1, 2 * margin + 1), np.uint8)
+    return np.stack([cv2.erode(a.astype(np.uint8), kernel, borderType=cv2.BORDER_REPLICATE)
+                     > 0 for a in allowed]) if len(allowed) else allowed
+
+
 def bake_texture(verts: np.ndarray, faces: np.ndarray, posed: np.ndarray,
                  scene_posed: list[tuple[np.ndarray, np.ndarray]], images: np.ndarray,
                  camera: Camera, size: int = 512, loop_uvs: np.ndarray | None = None,
                  step: Callable[[str], None] | None = None,
-                 depth_maps: list[np.ndarray] | None = None) -> BakedTexture:
+                 depth_maps: list[np.ndarray] | None = None,
+                 pixel_allowed: np.ndarray | None = None) -> BakedTexture:
     """Albedo texture of one mesh from the input frames.
 
     Args:
@@ -182,6 +266,11 @@ def bake_texture(verts: np.ndarray, faces: np.ndarray, posed: np.ndarray,
         step: called before each frame with what comes next; it may raise to stop.
         depth_maps: `scene_depth_maps(camera, scene_posed)` when already rendered (meshes
             baked from the same frames share them).
+        pixel_allowed: (N, H, W) bool, the pixels this mesh may take colour from (e.g.
+            `label_pixels` of its label); None: every pixel where it is the visible surface.
+    Texels seen in no frame get the colours of the seen ones interpolated over the mesh
+    (`harmonic_fill` per vertex, then each texel the blend of its face's corners); the
+    gutter outside the UV islands is dilated from the islands.
     """
     loop_uvs = unwrap(verts, faces) if loop_uvs is None else loop_uvs
     face, bary, texel = _texel_locations(loop_uvs, faces, size)
@@ -213,14 +302,19 @@ def bake_texture(verts: np.ndarray, faces: np.ndarray, posed: np.ndarray,
             (pixels[:, 1] > -0.5) & (pixels[:, 1] < height - 0.5)
         visible = inside & (facing > 0.2) & \
             (np.abs(depth - depth_map[row, col]) < DEPTH_TOLERANCE_M)
+        if pixel_allowed is not None:
+            visible &= np.asarray(pixel_allowed[n], bool)[row, col]
         w = np.where(visible, facing, 0.0)
         color += w[:, None] * images[n][row, col]
         weight += w
     seen = weight > 0
+    color[seen] /= weight[seen, None]
     flat = np.zeros((size * size, 3), np.float32)
     known = np.zeros(size * size, np.float32)
-    flat[texel[seen]] = color[seen] / weight[seen, None]
-    known[texel[seen]] = 1
+    if seen.any():
+        color = _fill_unseen_texels(color, seen, blend, faces)
+        flat[texel] = color
+        known[texel] = 1
     image = _dilate(flat.reshape(size, size, 3), known.reshape(size, size))
     return BakedTexture(loop_uvs, np.clip(image, 0, 255).astype(np.uint8),
                         float(seen.mean()) if len(seen) else 0.0)
@@ -255,33 +349,62 @@ def frame_picks(frames: int, max_frames: int = 12) -> np.ndarray:
     return np.unique(np.linspace(0, frames - 1, min(max_frames, frames)).round().astype(int))
 
 
-def bake_steps(frames: int, max_frames: int = 12) -> int:
+def bake_steps(frames: int, max_frames: int = 12, parts: tuple[str, ...] = PARTS) -> int:
     """How many times `bake_result_textures` calls its `step`."""
-    return 1 + 3 * len(frame_picks(frames, max_frames))
+    return 1 + (1 + len(parts)) * len(frame_picks(frames, max_frames))
+
+
+def _sequence_labels(sequence, picks: np.ndarray, shape: tuple[int, int]) -> np.ndarray | None:
+    """(N, H, W) uint8 label maps of the picked frames, None when the sequence has none."""
+    from ..errors import InputError
+    from ..io import layout as L
+
+    if not (sequence.path / L.MASKS).is_dir():
+        return None
+    masks = []
+    for index in picks:
+        mask = sequence.mask(int(index))
+        if mask.shape != shape:
+            raise InputError(f"{sequence.path / L.MASKS / L.frame_name(int(index))}: label "
+                             f"mask is {mask.shape[1]}x{mask.shape[0]}, its image "
+                             f"{shape[1]}x{shape[0]}")
+        masks.append(mask)
+    return np.stack(masks)
 
 
 def bake_result_textures(result, size: int = 1024, max_frames: int = 12,
                          step: Callable[[str], None] | None = None,
-                         unwrap_meshes: Callable[[list], list] | None = None
-                         ) -> dict[str, BakedTexture]:
+                         unwrap_meshes: Callable[[list], list] | None = None,
+                         parts: tuple[str, ...] = PARTS) -> dict[str, BakedTexture]:
     """Textures of a `core.io.result.ResultFolder`'s body and cloth from its sequence's
     frames (`frame_picks`). Empty when the sequence is unavailable.
 
-    step: called `bake_steps` times with what comes next; it may raise to stop.
+    Where the sequence has label masks, the body takes colour only from pixels labelled
+    body and the cloth only from pixels labelled clothing (`label_pixels`).
+    step: called `bake_steps(..., parts=parts)` times with what comes next; it may raise
+        to stop.
     unwrap_meshes: [(verts, faces), ...] -> their loop UVs (default: `unwrap` each here;
         `unwrap_in_subprocesses` runs them side by side).
+    parts: which of "body", "cloth" to bake (both are posed for the depth test either way).
     """
+    unknown = [part for part in parts if part not in PARTS]
+    if unknown:
+        raise ValueError(f"unknown texture part(s) {unknown}; expected some of {PARTS}")
     if result.sequence is None or result.K is None:
         return {}
+    from ..io import layout as L
     from ..io.sequence import load_sequence
 
     step = step or (lambda message: None)
     picks = frame_picks(result.frames, max_frames)
     step("unwrapping UVs")
-    meshes = [(result.body_verts, result.body_faces), (result.cloth_verts, result.cloth_faces)]
-    body_uvs, cloth_uvs = (unwrap_meshes or (lambda pairs: [unwrap(*m) for m in pairs]))(meshes)
+    meshes = {"body": (result.body_verts, result.body_faces),
+              "cloth": (result.cloth_verts, result.cloth_faces)}
+    uvs = dict(zip(parts, (unwrap_meshes or (lambda pairs: [unwrap(*m) for m in pairs]))(
+        [meshes[part] for part in parts])))
     sequence = load_sequence(result.sequence, check=False)
     images = np.stack([sequence.image(int(i)) for i in picks])
+    labels = _sequence_labels(sequence, picks, images.shape[1:3])
     camera = Camera(torch.from_numpy(result.K[picks]), torch.from_numpy(
         result.world_to_camera[picks]), result.width, result.height)
     transforms = torch.as_tensor(result.bone_transforms[picks], dtype=torch.float64)
@@ -300,9 +423,10 @@ def bake_result_textures(result, size: int = 1024, max_frames: int = 12,
     scene = [(np.concatenate([b, c]), both_faces) for b, c in zip(body, cloth)]
     # Both meshes are seen against the same posed scene: render its depth once.
     depth = scene_depth_maps(camera, scene, lambda message: step(f"depth, {message}"))
-    return {"body": bake_texture(result.body_verts, result.body_faces, body, scene, images,
-                                 camera, size, body_uvs,
-                                 lambda message: step(f"body texture, {message}"), depth),
-            "cloth": bake_texture(result.cloth_verts, result.cloth_faces, cloth, scene,
-                                  images, camera, size, cloth_uvs,
-                                  lambda message: step(f"garment texture, {message}"), depth)}
+    posed_parts = {"body": body, "cloth": cloth}
+    label_of = {"body": L.LABEL_BODY, "cloth": L.LABEL_CLOTH}
+    what = {"body": "body texture", "cloth": "garment texture"}
+    return {part: bake_texture(
+        *meshes[part], posed_parts[part], scene, images, camera, size, uvs[part],
+        lambda message, part=part: step(f"{what[part]}, {message}"), depth,
+        None if labels is None else label_pixels(labels, label_of[part])) for part in parts}

@@ -28,14 +28,14 @@ def frame_errors(scene: LayeredTemplates, targets: FrameTargets, albedo: torch.T
                                   transforms[frames])
         images = scene.render(t.camera[frames], cloth, body, albedo)
         covered = images["frags"].mask
-        person = t.person[frames] > 0.5
+        person = t.person_mask(frames)
         inter = (covered & person).flatten(1).sum(1).float()
         union = (covered | person).flatten(1).sum(1).float().clamp_min(1)
         iou += (inter / union).tolist()
-        if t.normals is None:
+        if not t.has_normals:
             continue
-        valid = covered & person & t.normal_valid[frames]
-        cos = (images["normals"] * t.normals[frames]).sum(-1).clamp(-1, 1)
+        valid = covered & person & t.normal_valid(frames)
+        cos = (images["normals"] * t.normals(frames)).sum(-1).clamp(-1, 1)
         deg = torch.rad2deg(torch.arccos(cos))
         angle += ((deg * valid).flatten(1).sum(1) / valid.flatten(1).sum(1).clamp_min(1)).tolist()
     return {"normal_error_deg": angle, "iou": iou}
@@ -53,7 +53,7 @@ def normal_panels(scene: LayeredTemplates, targets: FrameTargets, albedo: torch.
     template and of the detail; `template` and `detail` are (cloth offsets (Vc, 3), body
     offsets (Vb, 3), transforms (J, 4, 4)) of that frame."""
     t = targets
-    panels = [_normal_rgb(t.normals[frame] * t.normal_valid[frame][..., None])]
+    panels = [_normal_rgb(t.normals(frame) * t.normal_valid(frame)[..., None])]
     camera = t.camera[torch.tensor([frame], device=albedo.device)]
     for cloth_off, body_off, transforms in (template, detail):
         cloth, body = scene.posed((cloth_off[None], body_off[None]), transforms[None])

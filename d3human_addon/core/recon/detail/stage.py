@@ -60,9 +60,9 @@ def frame_schedule(frames: int, steps: int, per_step: int, seed: int) -> torch.T
     return order[:steps * per_step].reshape(steps, per_step)
 
 
-def person_crop(person: torch.Tensor, margin: int) -> tuple[slice, slice]:
-    """Rows and columns of the union bounding box of all person masks, plus `margin` pixels."""
-    any_frame = person.amax(0) > 0
+def person_crop(any_frame: torch.Tensor, margin: int) -> tuple[slice, slice]:
+    """Rows and columns of the bounding box of `any_frame` ((H, W) bool: the pixels some
+    frame's person covers, `FrameTargets.person_union`), plus `margin` pixels."""
     rows = torch.nonzero(any_frame.any(1)).reshape(-1)
     cols = torch.nonzero(any_frame.any(0)).reshape(-1)
     H, W = any_frame.shape
@@ -113,7 +113,8 @@ class DetailStage(OptimizedStage):
         params = self.body.params_from_motion(self.motion, str(result.motion_path))
         self.refining = s.refine.pose or s.refine.translation
         self.refiner = MotionRefiner(self.body, params, template.refine.bones_for(self.body.name),
-                                     s.refine.pose, s.refine.translation, False)
+                                     s.refine.pose, s.refine.translation, False,
+                                     template.refine.knot_spacing)
         # The stage-1 motion: the "template" rows of the comparisons.
         self.base_transforms = self.refiner.all_bone_transforms()
         n = s.network
@@ -148,7 +149,7 @@ class DetailStage(OptimizedStage):
         t = self.targets
         self.normal_info = {"kind": "none", "weights": None, "source": ""}
         self.feature_cache: dict[int, list[torch.Tensor]] = {}
-        if t.normals is None:
+        if not t.has_normals:
             self.normal_loss = None
             self.warnings.append("detail: the sequence has no normals/; the perceptual and "
                                  "normal terms are off")
@@ -164,16 +165,15 @@ class DetailStage(OptimizedStage):
         self.normal_info = {"kind": self.normal_loss.kind,
                             "weights": str(found.path) if found.path else None,
                             "source": found.source}
-        self.crop = person_crop(t.person, self.settings.perceptual.crop_margin)
-        self.feature_mask = (t.person > 0.5) & t.normal_valid
+        self.crop = person_crop(t.person_union(), self.settings.perceptual.crop_margin)
 
     def _param_groups(self) -> list[dict]:
         o = self.settings.optim
         m = self.model
         groups = [([p for p in (*m.cloth.parameters(), *m.body.parameters())], o.lr_network),
                   ([m.cloth_codes, m.body_codes], o.lr_latent), ([self.albedo_raw], o.lr_albedo),
-                  ([self.refiner.rotation], o.lr_pose),
-                  ([self.refiner.translation], o.lr_translation)]
+                  (self.refiner.rotation_parameters(), o.lr_pose),
+                  (self.refiner.translation_parameters(), o.lr_translation)]
         return [{"params": [p for p in ps if p.requires_grad], "lr": lr, "base_lr": lr}
                 for ps, lr in groups if lr > 0 and any(p.requires_grad for p in ps)]
 
@@ -234,36 +234,37 @@ class DetailStage(OptimizedStage):
         """The perceptual (or fallback) loss of rendered (B, H, W, 3) normals on the person
         crop, with the targets' features cached per frame."""
         rows, cols = self.crop
-        mask = self.feature_mask[frames][:, rows, cols]
+        t = self.targets
+        mask = (t.person_mask(frames) & t.normal_valid(frames))[:, rows, cols]
         targets = []
         for k, f in enumerate(frames.tolist()):
             feats = self.feature_cache.get(f)
             if feats is None:
                 feats = self.normal_loss.target_features(
-                    self.targets.normals[f:f + 1, rows, cols], mask[k:k + 1])
+                    t.normals(frames[k:k + 1])[:, rows, cols], mask[k:k + 1])
                 size = sum(x.numel() * x.element_size() for x in feats)
-                if size * self.targets.frames <= FEATURE_CACHE_BYTES:
+                if size * t.frames <= FEATURE_CACHE_BYTES:
                     self.feature_cache[f] = feats
             targets.append(feats)
         stacked = [torch.cat(level) for level in zip(*targets)]
         return self.normal_loss(normals[:, rows, cols], stacked, mask)
 
     def _losses(self, frames, cloth, body, offsets, images) -> dict:
-        t, w = self.targets, self.settings.weights
-        person = t.person[frames]
+        t, w = self.targets.batch(frames), self.settings.weights
+        person = t["person"]
         covered = images["frags"].mask
         terms = {}
         if self.normal_loss is not None:
             if w.perceptual > 0:
                 terms["perceptual"] = self.normal_feature_loss(frames, images["normals"])
             if w.normal > 0:
-                valid = covered & t.normal_valid[frames] & (person > 0.5)
-                terms["normal"] = L.normal_loss(images["normals"], t.normals[frames], valid)
+                valid = covered & t["normal_valid"] & (person > 0.5)
+                terms["normal"] = L.normal_loss(images["normals"], t["normals"], valid)
         if w.mask > 0:
             terms["mask"] = D.label_mask_loss(images["person"], images["cloth"], person,
-                                              t.labels[frames], LABEL_CLOTH, LABEL_BODY)
+                                              t["labels"], LABEL_CLOTH, LABEL_BODY)
         if w.rgb > 0:
-            terms["rgb"] = L.rgb_loss(images["albedo"], t.image[frames], covered & (person > 0.5))
+            terms["rgb"] = L.rgb_loss(images["albedo"], t["image"], covered & (person > 0.5))
         if w.collision > 0:
             body_n = images["world_normals"][:, :self.scene.num_body]
             d = D.collision_distance(cloth, body, body_n)
@@ -320,7 +321,7 @@ class DetailStage(OptimizedStage):
             write_motion(result_dir, self.body.name, self.refiner.motion_arrays(self.motion),
                          transforms.cpu())
         picks = (preview_frames(self.settings.previews, self.targets.frames)
-                 if self.targets.normals is not None else [])
+                 if self.targets.has_normals else [])
         normal_maps = {i: normal_panels(self.scene, self.targets, albedo, i,
                                         (zeros[0][i], zeros[1][i], self.base_transforms[i]),
                                         (cloth_off[i], body_off[i], transforms[i]))

@@ -8,6 +8,12 @@ Residuals are axis-angle deltas (radians) composed on the left of each refined b
 in the motion, in the body model's own convention (anny: `pose_from_rotations` with the motion
 as base; SMPL family: local axis-angle), plus a world-space root translation (metres) and an
 optional shape delta. All start at zero, so step 0 reproduces the input motion exactly.
+
+With `knot_spacing` > 0 the rotation and translation residuals are a uniform cubic B-spline
+over time (a control point every `knot_spacing` frames) plus a per-frame part that the prior
+holds FREE_PRIOR times tighter: a step that draws a few frames then moves the spline, which
+corrects the frames between them too, so on a long clip every frame improves at every step
+while a frame whose error is its own can still leave the spline.
 """
 
 from __future__ import annotations
@@ -27,6 +33,26 @@ from ...io.result import BONES_NPZ, write_bones
 ROTATION_SIGMA = 0.05      # radians (about 3 degrees)
 TRANSLATION_SIGMA = 0.01   # metres
 SHAPE_SIGMA = 0.05         # shape parameter units
+# With a spline, the per-frame part of a residual costs this many times more (sigma / 4)
+# and moves FREE_SCALE times as fast (it is stored divided by FREE_SCALE: Adam's steps
+# have the same size in every parameter), so the spline takes what frames share.
+FREE_PRIOR = 15.0
+FREE_SCALE = 0.1
+
+
+def spline_basis(frames: int, spacing: float, device=None) -> torch.Tensor:
+    """(N, C) float32 uniform cubic B-spline basis: row n weighs the C control points at
+    frame n, with knots every `spacing` frames (C = floor((N - 1) / spacing) + 4). Rows
+    sum to 1 and each touches 4 controls, so a control moves the frames of 4 spans."""
+    t = torch.arange(frames, dtype=torch.float64) / spacing
+    span = torch.floor(t).long()
+    u = t - span
+    weights = torch.stack([(1 - u) ** 3, 3 * u ** 3 - 6 * u ** 2 + 4,
+                           -3 * u ** 3 + 3 * u ** 2 + 3 * u + 1, u ** 3], dim=1) / 6
+    count = int(span.max()) + 4 if frames else 4
+    basis = torch.zeros(frames, count, dtype=torch.float64)
+    basis.scatter_(1, span[:, None] + torch.arange(4), weights)
+    return basis.float().to(device)
 
 
 class MotionRefiner(torch.nn.Module):
@@ -38,15 +64,19 @@ class MotionRefiner(torch.nn.Module):
         bones: names of the bones refined per frame besides the root (bone 0).
         refine_pose, refine_translation, refine_shape: which residuals are learnable (the
             others stay zero and get no gradient).
+        knot_spacing: frames between the spline's control points; 0: per-frame only.
     Attributes:
-        rotation: (N, K, 3) float32 radians, K = 1 + len(bones), root first.
-        translation: (N, 3) float32 metres, world space.
+        rotation: (N, K, 3) float32 radians, K = 1 + len(bones), root first (with a
+            spline: the per-frame part divided by FREE_SCALE).
+        translation: (N, 3) float32 metres, world space (likewise).
+        rotation_knots (C, K, 3), translation_knots (C, 3): the spline's control points,
+            None without one.
         shape_delta: (S,) float32, added to the input shape.
     """
 
     def __init__(self, body: BodyModel, params: dict, bones: tuple[str, ...],
                  refine_pose: bool = True, refine_translation: bool = True,
-                 refine_shape: bool = False):
+                 refine_shape: bool = False, knot_spacing: float = 0.0):
         super().__init__()
         self.body = body
         self.base_shape = params["shape"].detach().float()
@@ -71,6 +101,33 @@ class MotionRefiner(torch.nn.Module):
                                               requires_grad=refine_translation)
         self.shape_delta = torch.nn.Parameter(torch.zeros_like(self.base_shape),
                                               requires_grad=refine_shape)
+        self.basis = spline_basis(n, knot_spacing, device) if knot_spacing > 0 else None
+        knots = None if self.basis is None else self.basis.shape[1]
+        self.rotation_knots = None if knots is None else torch.nn.Parameter(
+            torch.zeros(knots, len(self.bone_idx), 3, device=device), requires_grad=refine_pose)
+        self.translation_knots = None if knots is None else torch.nn.Parameter(
+            torch.zeros(knots, 3, device=device), requires_grad=refine_translation)
+
+    def rotation_parameters(self) -> list[torch.nn.Parameter]:
+        """The tensors the rotation residuals are made of (for the optimiser)."""
+        return [self.rotation] + ([] if self.rotation_knots is None else [self.rotation_knots])
+
+    def translation_parameters(self) -> list[torch.nn.Parameter]:
+        return [self.translation] + ([] if self.translation_knots is None
+                                     else [self.translation_knots])
+
+    def rotation_residual(self, frames: torch.Tensor) -> torch.Tensor:
+        """(B, K, 3) radians: the residuals of `frames`, spline plus per-frame part."""
+        if self.basis is None:
+            return self.rotation[frames]
+        return FREE_SCALE * self.rotation[frames] + torch.einsum("bc,ckd->bkd", self.basis[frames],
+                                                    self.rotation_knots)
+
+    def translation_residual(self, frames: torch.Tensor) -> torch.Tensor:
+        """(B, 3) metres, like `rotation_residual`."""
+        if self.basis is None:
+            return self.translation[frames]
+        return FREE_SCALE * self.translation[frames] + self.basis[frames] @ self.translation_knots
 
     @property
     def frames(self) -> int:
@@ -92,16 +149,18 @@ class MotionRefiner(torch.nn.Module):
             base = self.base_pose[frames]
             b, j = base.shape[0], self.body.num_bones
             rot = torch.eye(3, device=base.device).expand(b, j, 3, 3).clone()
-            rot[:, self.bone_idx] = axis_angle_to_matrix(self.rotation[frames])
-            pose = self.body.pose_from_rotations(rot, self.translation[frames], self.shape(), base)
+            rot[:, self.bone_idx] = axis_angle_to_matrix(self.rotation_residual(frames))
+            pose = self.body.pose_from_rotations(rot, self.translation_residual(frames),
+                                                 self.shape(), base)
             return pose, trans
-        return matrix_to_axis_angle(self._local_rotations(frames)), trans + self.translation[frames]
+        return matrix_to_axis_angle(self._local_rotations(frames)), \
+            trans + self.translation_residual(frames)
 
     def _local_rotations(self, frames: torch.Tensor) -> torch.Tensor:
         """(B, J, 3, 3) refined local rotations of `frames`, for axis-angle (SMPL-family)
         motions: each refined bone's residual composed on the left of its input rotation."""
         local = axis_angle_to_matrix(self.base_pose[frames]).clone()
-        delta = axis_angle_to_matrix(self.rotation[frames])             # (B, K, 3, 3)
+        delta = axis_angle_to_matrix(self.rotation_residual(frames))    # (B, K, 3, 3)
         local[:, self.bone_idx] = delta @ local[:, self.bone_idx]
         return local
 
@@ -119,10 +178,17 @@ class MotionRefiner(torch.nn.Module):
     def prior(self) -> torch.Tensor:
         """Gaussian prior on the residuals, in units of typical estimator errors
         (ROTATION_SIGMA radians, TRANSLATION_SIGMA metres, SHAPE_SIGMA): keeps the degrees of
-        freedom the images do not see where the estimator put them."""
-        return ((self.rotation / ROTATION_SIGMA) ** 2).mean() \
-            + ((self.translation / TRANSLATION_SIGMA) ** 2).mean() \
+        freedom the images do not see where the estimator put them. With a spline, the
+        per-frame parts pay FREE_PRIOR times more on top."""
+        every = torch.arange(self.frames, device=self.base_pose.device)
+        prior = ((self.rotation_residual(every) / ROTATION_SIGMA) ** 2).mean() \
+            + ((self.translation_residual(every) / TRANSLATION_SIGMA) ** 2).mean() \
             + ((self.shape_delta / SHAPE_SIGMA) ** 2).mean()
+        if self.basis is not None:
+            free = FREE_SCALE ** 2 * (((self.rotation / ROTATION_SIGMA) ** 2).mean()
+                                      + ((self.translation / TRANSLATION_SIGMA) ** 2).mean())
+            prior = prior + FREE_PRIOR * free
+        return prior
 
     def smoothness(self, rotation_sigma: float, translation_sigma: float) -> torch.Tensor:
         """Temporal smoothness of the refined motion over every frame: the mean squared
@@ -145,7 +211,7 @@ class MotionRefiner(torch.nn.Module):
             root = pose[:, 0, :3, 3] + trans
         else:
             rot = self._local_rotations(frames)[:, self.bone_idx]
-            root = self.base_translation + self.translation
+            root = self.base_translation + self.translation_residual(frames)
         step = rot[1:] @ rot[:-1].transpose(-1, -2)                 # frame-to-frame turns
         # |A - B|_F^2 / 2 is the squared angle between two nearby rotations.
         angular = ((step[1:] - step[:-1]) ** 2).sum((-2, -1)) * 0.5

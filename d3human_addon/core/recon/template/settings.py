@@ -79,6 +79,7 @@ class RefineSettings:
     pose: bool
     translation: bool
     shape: bool
+    knot_spacing: float
     anny_bones: tuple[str, ...]
     smpl_bones: tuple[str, ...]
 

@@ -69,13 +69,14 @@ class TemplateStage(OptimizedStage):
         torch.manual_seed(settings.seed)
         self.generator = torch.Generator().manual_seed(settings.seed)
         self.targets = data.targets(settings.resolution)
-        self.use_normals = settings.weights.normal > 0 and self.targets.normals is not None
+        self.use_normals = settings.weights.normal > 0 and self.targets.has_normals
         self.body = data.body()
         self.motion = data.motion
         params = self.body.params_from_motion(self.motion, str(data.motion_path))
         refine = settings.refine
         self.refiner = MotionRefiner(self.body, params, refine.bones_for(self.body.name),
-                                     refine.pose, refine.translation, refine.shape)
+                                     refine.pose, refine.translation, refine.shape,
+                                     refine.knot_spacing)
         self._check_masks_and_camera()
         self.grid, skin = self._build_grid(params["shape"])
         self.field = ClothedField(self.grid, skin, settings.grid.max_offset,
@@ -173,7 +174,7 @@ class TemplateStage(OptimizedStage):
         frames = evenly_spaced(n, g.hull_frames)
         frames = frames.to(self.device)
         nearest = torch.from_numpy(nearest[near])
-        inside = dilate_masks(self.targets.person[frames].cpu(),
+        inside = dilate_masks(self.targets.person(frames).cpu(),
                               g.hull_dilate if dilate is None else dilate)
         keep[near] = silhouette_hull(torch.from_numpy(points[near]), skin_idx[nearest],
                                      skin_w[nearest],
@@ -186,8 +187,8 @@ class TemplateStage(OptimizedStage):
         o = self.settings.optim
         groups = [(self.field.sdf, o.lr_sdf), (self.field.offset_raw, o.lr_offset),
                   (self.field.hmsdf, o.lr_hmsdf), (self.field.albedo_raw, o.lr_albedo),
-                  (self.refiner.rotation, o.lr_pose), (self.refiner.translation,
-                                                       o.lr_translation),
+                  *((p, o.lr_pose) for p in self.refiner.rotation_parameters()),
+                  *((p, o.lr_translation) for p in self.refiner.translation_parameters()),
                   (self.refiner.shape_delta, o.lr_shape)]
         return [{"params": [p], "lr": lr, "base_lr": lr} for p, lr in groups
                 if p.requires_grad and lr > 0]
@@ -206,7 +207,7 @@ class TemplateStage(OptimizedStage):
         v = pixels[..., 1].round().long()
         inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
         hit = torch.zeros_like(inside)
-        person = self.targets.person[frames]
+        person = self.targets.person(frames)
         n_idx = torch.arange(len(frames))[:, None].expand_as(u)
         hit[inside] = person[n_idx[inside], v[inside], u[inside]] > 0.5
         agreement = float(hit.float().mean())
@@ -324,7 +325,7 @@ class TemplateStage(OptimizedStage):
         posed = write_frames(result_dir, templates, transforms, keep=set(picks))
         previews = write_overlays(
             result_dir, templates, posed,
-            images={i: (self.targets.image[i].cpu().numpy() * 255).round().astype(np.uint8)
+            images={i: (self.targets.image(i).cpu().numpy() * 255).round().astype(np.uint8)
                     for i in picks},
             cameras={i: self.targets.camera[i].to("cpu") for i in picks})
         previews += write_loss_curves(result_dir, "losses", self.losses,

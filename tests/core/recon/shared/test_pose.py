@@ -154,3 +154,55 @@ def test_smoothness_of_an_axis_angle_motion(tmp_path):
         noisy.translation[3, 0] = 0.01
     assert float(noisy.smoothness(0.02, 0.005).detach()) == pytest.approx(
         6 * 0.01 ** 2 / 5 / 0.005 ** 2, rel=1e-4)
+
+
+def test_spline_basis_is_a_partition_of_unity_with_local_support():
+    from d3human_addon.core.recon.shared.pose import spline_basis
+
+    basis = spline_basis(23, 4.0)
+    assert basis.shape == (23, 23 // 4 + 4)
+    assert torch.allclose(basis.sum(1), torch.ones(23))
+    assert ((basis > 0).sum(1) <= 4).all() and (basis >= 0).all()
+    # A spline through control values on a line reproduces the line (cubic B-splines
+    # reproduce linear functions): knot c sits at frame spacing * (c - 1).
+    line = 4.0 * (torch.arange(basis.shape[1], dtype=torch.float32) - 1)
+    assert torch.allclose(basis @ line, torch.arange(23, dtype=torch.float32), atol=1e-4)
+
+
+@pytest.mark.parametrize("spacing", [0.0, 4.0])
+def test_a_smooth_error_is_removed_on_frames_never_drawn(anny, spacing):
+    """A slow drift of the arm over 21 frames, fitted on the even frames only: with a spline
+    the odd frames, never drawn, are corrected as well; per-frame residuals leave them."""
+    frames = 21
+    params = motion(anny, frames)
+    bone = anny.bone_names.index("upperarm01.L")
+    phase = torch.linspace(0, np.pi, frames)
+    error = torch.zeros(frames, anny.num_bones, 3)
+    error[:, bone] = torch.stack([0.15 * torch.sin(phase), 0.1 * torch.cos(phase),
+                                  torch.zeros(frames)], dim=1)
+    noisy = dict(params, pose=anny.pose_from_rotations(axis_angle_to_matrix(error), None,
+                                                       params["shape"], params["pose"]))
+    exact = anny.forward(params["shape"], params["pose"]).bone_transforms[..., :3, 3]
+    refiner = MotionRefiner(anny, noisy, ("upperarm01.L",), refine_translation=False,
+                            knot_spacing=spacing)
+    every = torch.arange(frames)
+
+    def joint_error(which):
+        with torch.no_grad():
+            got = refiner.bone_transforms(which)[..., :3, 3]
+        return (got - exact[which]).norm(dim=-1).mean().item()
+
+    odd, even = every[1::2], every[0::2]
+    before = joint_error(odd)
+    optimiser = torch.optim.Adam(refiner.rotation_parameters(), lr=0.01)
+    for _ in range(150):
+        optimiser.zero_grad()
+        # In centimetres, with the stages' prior: it moves the correction into the spline.
+        loss = ((refiner.bone_transforms(even)[..., :3, 3] - exact[even]) * 100) ** 2
+        (loss.sum(-1).mean() + 0.01 * refiner.prior()).backward()
+        optimiser.step()
+    assert joint_error(even) < 0.25 * before  # the drawn frames are fitted either way
+    if spacing:
+        assert joint_error(odd) < 0.25 * before
+    else:
+        assert joint_error(odd) == pytest.approx(before, rel=1e-4)
