@@ -62,3 +62,45 @@ def test_build_scene_cuts_a_connected_outfit_into_shirt_and_shorts(clean_scene,
     for kind, piece in (("shirt", shirt), ("shorts", 1 - shirt)):
         count = len(objs[kind].data.vertices)
         assert abs(count - sizes[piece]) < 0.3 * sizes[piece], (kind, count, sizes)
+
+
+def body_texel_colours(obj):
+    """(V, 3) RGB 0-255 of the built body's texture at each vertex (one of its corners)."""
+    material = obj.data.materials[0]
+    image = next(n for n in material.node_tree.nodes if n.type == 'TEX_IMAGE').image
+    width, height = image.size
+    pixels = np.empty(width * height * 4, np.float32)
+    image.pixels.foreach_get(pixels)
+    pixels = pixels.reshape(height, width, 4)  # Blender's rows run bottom to top
+    mesh = obj.data
+    uv = np.empty(len(mesh.loops) * 2, np.float32)
+    mesh.uv_layers.active.data.foreach_get("uv", uv)
+    corner_vertex = np.empty(len(mesh.loops), np.int64)
+    mesh.loops.foreach_get("vertex_index", corner_vertex)
+    uv = uv.reshape(-1, 2)
+    colours = np.zeros((len(mesh.vertices), 3))
+    col = np.clip((uv[:, 0] * width).astype(int), 0, width - 1)
+    row = np.clip((uv[:, 1] * height).astype(int), 0, height - 1)
+    colours[corner_vertex] = pixels[row, col, :3] * 255
+    return colours
+
+
+def test_the_body_under_the_shirt_takes_the_skin_colour_not_the_shirt(clean_scene,
+                                                                     fused_outfit):
+    """The body texture is baked from body pixels only and filled under the clothing from
+    the visible skin: under the shirt it is near the arms' and legs' skin colour."""
+    from scipy.spatial import cKDTree
+
+    result, _, _ = fused_outfit
+    built = build_scene(result, texture_size=256, with_camera=False)
+    colours = body_texel_colours(built.body)
+    near_cloth, _ = cKDTree(result.cloth_verts).query(result.body_verts)
+    covered = near_cloth < 0.02
+    bare = near_cloth > 0.12
+    assert covered.sum() > 100 and bare.sum() > 100
+    skin = np.median(colours[bare], axis=0)
+    under = np.median(colours[covered], axis=0)
+    garments = np.concatenate([body_texel_colours(obj) for obj in built.garments])
+    cloth = np.median(garments, axis=0)
+    assert np.linalg.norm(under - skin) < 30, (under, skin)
+    assert np.linalg.norm(cloth - skin) > 2 * np.linalg.norm(under - skin), (cloth, skin)
