@@ -6,9 +6,8 @@ seam from a dress's waist, so the cut is found where the appearance changes: for
 candidate height of a cut around the trunk (arms always go with the top, legs with the
 bottom, by their skinning), the colours of a band just above it are compared with those of
 a band just below it; a two-piece outfit shows a large change at its seam, a one-piece
-garment none anywhere. (Moving the straight cut onto the colour edge by a smooth
-two-label fit was tried: it changed the share of the outfit given to the right piece by
-under 3 points either way on the realistic tier, so the cut stays straight.)
+garment none anywhere. The cut is straight (docs/architecture.md, "Garment pieces", says
+what fitting it to the colour edge gave).
 """
 
 from __future__ import annotations
@@ -25,12 +24,12 @@ from .skeleton_layout import SkeletonLayout, skeleton_layout
 
 TRUNK, UPPER, LOWER = 0, 1, 2
 # Hellinger distance between the colour histograms of the bands above and below a cut that
-# makes it a seam. Realistic-tier reconstructions: one-piece dresses reach 0.26-0.34,
-# two-piece outfits 0.75-0.87 at their seam.
+# makes it a seam. Benchmark reconstructions (bench/pieces.py): one-piece dresses reach
+# 0.14-0.22 anywhere, two-piece outfits 0.74-0.92 at their seam.
 SEAM_DISTANCE = 0.55
 BAND = 0.06          # metres: height of the compared bands
 SEARCH_STEP = 0.01   # metres between candidate cut heights
-MIN_PIECE_SHARE = 0.05  # of the outfit's area, for each side of a seam
+MIN_PIECE_SHARE = 0.05  # of a part's area, for each side of a seam; of the outfit's, per part
 # A hem this far from the leg bones hangs loose (a leg's radius plus some ease).
 LOOSE_HEM = 0.10
 _L_BINS, _AB_BINS = 4, 8  # lightness is binned coarser: shading changes it, dye does not
@@ -62,13 +61,23 @@ def limb_sides(layout: SkeletonLayout) -> np.ndarray:
     return sides
 
 
-def _landmarks(layout: SkeletonLayout, rest_joints) -> tuple[np.ndarray, float, float, float]:
-    """Limb side per bone, and the heights of the hips (where the legs leave the trunk),
-    the chest (where the arms do) and the feet."""
+@dataclass(frozen=True)
+class _Figure:
+    """What the skeleton says about where garments sit: the layout, the limb side per bone,
+    and the heights of the hips, the chest (where the arms leave) and the feet."""
+
+    layout: SkeletonLayout
+    sides: np.ndarray
+    hips: float
+    chest: float
+    feet: float
+
+
+def _figure(layout: SkeletonLayout, rest_joints) -> _Figure:
     height = np.asarray(rest_joints, np.float64)[:, 2]
     sides = limb_sides(layout)
-    return (sides, float(height[layout.hips]), float(height[layout.spine[-1]]),
-            float(height[sides == LOWER].min()))
+    return _Figure(layout, sides, float(height[layout.hips]), float(height[layout.spine[-1]]),
+                   float(height[sides == LOWER].min()))
 
 
 def face_colours(loop_uvs: np.ndarray, image: np.ndarray) -> np.ndarray:
@@ -103,10 +112,11 @@ def _hellinger(p: np.ndarray, q: np.ndarray) -> float:
     return float(np.sqrt(max(0.0, 1.0 - np.sqrt(p * q).sum())))
 
 
-def _straight_cut(vertex_height, limb, cut: float, faces) -> np.ndarray:
-    """(F,) bool: faces below a cut at `cut` (limb: (V,) side each vertex is skinned to)."""
-    below = (limb == LOWER) | ((limb == TRUNK) & (vertex_height < cut))
-    return below[faces].sum(axis=1) >= 2
+def _straight_cut(corner_height, corner_limb, cut: float) -> np.ndarray:
+    """(F,) bool: faces below a cut at `cut`, from their corners' (F, 3) heights and the
+    limb sides their vertices are skinned to (legs always below, arms above)."""
+    below = (corner_limb == LOWER) | ((corner_limb == TRUNK) & (corner_height < cut))
+    return below.sum(axis=1) >= 2
 
 
 def _vertex_limbs(weights, sides) -> np.ndarray:
@@ -116,21 +126,21 @@ def _vertex_limbs(weights, sides) -> np.ndarray:
                                for s in (TRUNK, UPPER, LOWER)], axis=1), axis=1)
 
 
-def find_seam(verts, faces, limb, hips: float, chest: float, colours) -> tuple[float, float]:
+def find_seam(corner_height, corner_limb, area, figure: _Figure, colours
+              ) -> tuple[float, float]:
     """The cut height with the largest colour change across it, and that change (the
-    Hellinger distance of the two bands' colour histograms).
+    Hellinger distance of the two bands' colour histograms), for faces with (F, 3) corner
+    heights and limb sides, (F,) areas and (F, S, 3) `face_colours`.
 
     Hems and waistbands lie between just under the hips and the middle of the trunk;
     above, a strap or neckline would compare cloth with skin.
     """
-    vertex_height = verts[:, 2]
-    face_height = vertex_height[faces].mean(axis=1)
-    area = face_areas(verts, faces)
+    face_height = corner_height.mean(axis=1)
     bins = _bins(colours)
     best = (0.0, 0.0)
     minimum = 0.01 * area.sum()
-    for cut in np.arange(hips - BAND, 0.5 * (hips + chest), SEARCH_STEP):
-        below = _straight_cut(vertex_height, limb, cut, faces)
+    for cut in np.arange(figure.hips - BAND, 0.5 * (figure.hips + figure.chest), SEARCH_STEP):
+        below = _straight_cut(corner_height, corner_limb, cut)
         above_band = ~below & (face_height >= cut) & (face_height < cut + BAND)
         below_band = below & (face_height < cut) & (face_height >= cut - BAND)
         if area[above_band].sum() < minimum or area[below_band].sum() < minimum:
@@ -168,7 +178,7 @@ def _leg_axis_distance(points, parents, rest_joints, sides) -> np.ndarray:
     return np.linalg.norm(points[:, None] - (start + t[..., None] * along), axis=-1).min(1)
 
 
-def guess_kind(verts, faces, limb: np.ndarray, layout: SkeletonLayout, rest_joints) -> str:
+def guess_kind(verts, faces, limb: np.ndarray, figure: _Figure, rest_joints) -> str:
     """A `core.garment_kinds` name for one piece, from what it covers and how it opens.
 
     Mostly over the trunk and arms: a shirt. Over the legs and above the middle of the
@@ -176,23 +186,30 @@ def guess_kind(verts, faces, limb: np.ndarray, layout: SkeletonLayout, rest_join
     waist: a skirt when it opens below the hips in one loop or loosely (more than LOOSE_HEM
     from the leg bones), else shorts when it ends above the knees, trousers when below.
     """
-    sides, hips, chest, feet = _landmarks(layout, rest_joints)
     height = verts[:, 2]
     used = np.unique(faces)
     area = face_areas(verts, faces)
     on_legs = area[(limb[faces] == LOWER).sum(axis=1) >= 2].sum() / max(area.sum(), 1e-12)
     if on_legs < 0.2:
         return "shirt"
-    if height[used].max() > 0.5 * (hips + chest):
+    if height[used].max() > 0.5 * (figure.hips + figure.chest):
         return "dress"
     loops, lengths = boundary_loops(verts, faces)
-    openings = [loops == k for k in range(len(lengths))
-                if lengths[k] > 0.1 and height[loops == k].mean() < hips - 0.05]
-    loose = [_leg_axis_distance(verts[m], layout.parents, rest_joints, sides).mean()
-             > LOOSE_HEM for m in openings]
-    if len(openings) == 1 or (openings and all(loose)):
+    on_loop = loops >= 0
+    mean_height = np.bincount(loops[on_loop], weights=height[on_loop], minlength=len(lengths)) \
+        / np.maximum(np.bincount(loops[on_loop], minlength=len(lengths)), 1)
+    openings = np.flatnonzero((lengths > 0.1) & (mean_height < figure.hips - 0.05))
+    if len(openings) == 1:
         return "skirt"
-    return "shorts" if height[used].min() > 0.5 * (hips + feet) else "trousers"
+    hem = np.isin(loops, openings)
+    distance = _leg_axis_distance(verts[hem], figure.layout.parents, rest_joints, figure.sides)
+    per_opening = np.bincount(np.searchsorted(openings, loops[hem]), weights=distance,
+                              minlength=len(openings)) \
+        / np.maximum(np.bincount(np.searchsorted(openings, loops[hem]),
+                                 minlength=len(openings)), 1)
+    if len(openings) and (per_opening > LOOSE_HEM).all():
+        return "skirt"
+    return "shorts" if height[used].min() > 0.5 * (figure.hips + figure.feet) else "trousers"
 
 
 def split_outfit(verts, faces, weights, bone_names, parents, rest_joints, colours=None
@@ -218,28 +235,33 @@ def split_outfit(verts, faces, weights, bone_names, parents, rest_joints, colour
     except InputError:
         layout = None
     seam_distance = 0.0
-    if layout is not None:
-        sides, hips, chest, _ = _landmarks(layout, rest_joints)
-        limb = _vertex_limbs(weights, sides)
-        for c in range(count if colours is not None else 0):
-            piece = labels == c
+    figure = None if layout is None else _figure(layout, rest_joints)
+    if figure is not None:
+        limb = _vertex_limbs(weights, figure.sides)
+        part_area = np.bincount(labels, weights=area, minlength=count)
+        # Parts too small to hold two garments (specks, a cuff) are left whole.
+        for c in np.flatnonzero(part_area >= MIN_PIECE_SHARE * area.sum()) \
+                if colours is not None else ():
+            piece = np.flatnonzero(labels == c)
             sub = faces[piece]
-            cut, distance = find_seam(verts, sub, limb, hips, chest, colours[piece])
+            corner_height, corner_limb = verts[sub, 2], limb[sub]
+            cut, distance = find_seam(corner_height, corner_limb, area[piece], figure,
+                                      colours[piece])
             seam_distance = max(seam_distance, distance)
             if distance < SEAM_DISTANCE:
                 continue
-            below = _clean_sides(sub, _straight_cut(verts[:, 2], limb, cut, sub),
+            below = _clean_sides(sub, _straight_cut(corner_height, corner_limb, cut),
                                  area[piece])
             share = area[piece][below].sum() / area[piece].sum()
             if min(share, 1 - share) >= MIN_PIECE_SHARE:
-                labels[np.flatnonzero(piece)[below]] = labels.max() + 1
+                labels[piece[below]] = labels.max() + 1
     # Renumber: largest area first.
     ids, labels = np.unique(labels, return_inverse=True)
     order = np.argsort(-np.bincount(labels, weights=area))
     rank = np.empty_like(order)
     rank[order] = np.arange(len(order))
     labels = rank[labels].astype(np.int64)
-    kinds = [None if layout is None else
-             guess_kind(verts, faces[labels == k], limb, layout, rest_joints)
+    kinds = [None if figure is None else
+             guess_kind(verts, faces[labels == k], limb, figure, rest_joints)
              for k in range(len(ids))]
     return OutfitPieces(labels, kinds, seam_distance)

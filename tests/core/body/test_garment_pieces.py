@@ -79,7 +79,7 @@ def split(verts, faces, colours=None):
 def kind_of(verts, faces):
     sides = pieces.limb_sides(LAYOUT)
     limb = pieces._vertex_limbs(trunk_weights(verts), sides)
-    return pieces.guess_kind(verts, faces, limb, LAYOUT, JOINTS)
+    return pieces.guess_kind(verts, faces, limb, pieces._figure(LAYOUT, JOINTS), JOINTS)
 
 
 def test_limb_sides_follow_the_hierarchy():
