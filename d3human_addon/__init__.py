@@ -33,7 +33,7 @@ def unregister():
 
     from . import properties
 
-    from .panels import release_previews
+    from .panels.previews import release_previews
 
     properties.detach()
     release_previews()

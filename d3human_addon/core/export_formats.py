@@ -25,14 +25,12 @@ class EnginePreset:
         scene whatever the scene's unit settings say.
     max_influences: bone weights kept per vertex unless the export asks otherwise (one of
         INFLUENCE_CHOICES): the largest, renormalised to sum to 1.
-    bone_axes: FBX primary and secondary bone axes; ("Y", "X") is Blender's own.
     """
 
     forward: str
     up: str
     units: str
     max_influences: int
-    bone_axes: tuple[str, str] = ("Y", "X")
 
 
 @dataclass(frozen=True)

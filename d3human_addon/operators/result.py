@@ -26,6 +26,16 @@ def active_reconstruction(context):
     return reconstruction_parts(candidates[0]) if len(candidates) == 1 else None
 
 
+def unsaved_cache_base() -> str:
+    """Where an unsaved .blend's textures and caches go (`scene.build.cache_folder`): the
+    Cache Folder preference, else the add-on's user folder."""
+    from ..preferences import get_preferences
+    from .base import _user_folder
+
+    prefs = get_preferences()
+    return bpy.path.abspath(prefs.cache_dir) if prefs and prefs.cache_dir else _user_folder()
+
+
 class _NeedsReconstruction(HardenedOperator):
     @classmethod
     def poll(cls, context):
@@ -63,25 +73,10 @@ class D3HUMAN_OT_build_scene(HardenedOperator):
         return True
 
     @staticmethod
-    def cache_dir(name: str) -> str:
-        """Beside the saved .blend, else a new folder under the Cache Folder preference
-        (default: among the add-on's user files)."""
-        import os
-        import time
-
-        from ..preferences import get_preferences
-        from ..scene.build import cache_folder
-        from .base import _user_folder
-
-        prefs = get_preferences()
-        base = bpy.path.abspath(prefs.cache_dir) if prefs and prefs.cache_dir else _user_folder()
-        return cache_folder(name) or os.path.join(
-            base, "unsaved_builds", f"{name}-{time.strftime('%Y%m%d-%H%M%S')}")
-
-    @staticmethod
-    def finish_build(job, scene, saved: bool, rig: str = "body") -> None:
+    def finish_build(job, scene, saved: bool, rig="body") -> None:
         """The objects of a finished `BuildJob` in `scene` with rig `rig` (a
-        `core.rig_kinds` name), and the panel's status line."""
+        `core.rig_kinds` name or its `core.body.rig_names.RigBones`), and the panel's
+        status line."""
         from ..scene.build import create_objects
 
         if bpy.context.object is not None and bpy.context.object.mode != 'OBJECT':
@@ -100,20 +95,23 @@ class D3HUMAN_OT_build_scene(HardenedOperator):
     def run(self, context):
         import os
 
+        from ..core.body.rig_names import read_rig_bones
+        from ..scene.build import cache_folder
         from ..scene.build_job import STAGE, BuildJob
         from ..scene.objects import unique_collection_name
         from .reconstruct import running_job, start_job
 
         path = os.path.abspath(bpy.path.abspath(context.scene.d3human.result_dir))
+        # A rig the skeleton cannot take fails now, not after the bake.
+        rig = read_rig_bones(path, context.scene.d3human.rig.lower())
         name = unique_collection_name(os.path.basename(os.path.normpath(path))
                                       or "reconstruction")
         saved = bool(bpy.data.filepath)
-        job = BuildJob(path, name, self.cache_dir(name),
+        job = BuildJob(path, name, cache_folder(name, unsaved_base=unsaved_cache_base()),
                        int(context.scene.d3human.texture_size),
                        {'AUTO': None, 'SHAPE_KEYS': True, 'MESH_CACHE': False}[self.detail],
                        unwrap_in_subprocesses=not bpy.app.background)
         scene, finish_build = context.scene, type(self).finish_build
-        rig = context.scene.d3human.rig.lower()
 
         def finish(settings, event):
             """On the main thread once the job is done: the objects, then the report."""
@@ -248,50 +246,13 @@ class D3HUMAN_OT_swap_garment(_NeedsReconstruction):
     def invoke(self, context, event):
         return context.window_manager.invoke_props_dialog(self)
 
-    @staticmethod
-    def texture_dir(collection_name: str, results) -> str:
-        """Build Scene's cache folder of the collection (beside the .blend, else among the
-        add-on's user files), or a new temporary folder should that lie inside one of
-        `results` (their folders are only read)."""
-        import os
-        import tempfile
-
-        folder = os.path.abspath(D3HUMAN_OT_build_scene.cache_dir(collection_name))
-        for result in results:
-            root = os.path.abspath(result.path)
-            if os.path.commonpath([folder, root]) == root:
-                return tempfile.mkdtemp(prefix="d3human-swap-")
-        return folder
-
-    @classmethod
-    def garment_texture(cls, source, target, size: int, collection_name: str, name: str):
-        """(loop UVs, PNG path) of the source garment's texture baked from the source's own
-        sequence and written to `texture_dir`, or (None, why not)."""
-        import os
-
-        import cv2
-
-        from ..core.io.atomic import write_bytes
-        from ..core.io.layout import encode_png
-        from ..core.render.texture import bake_result_textures
-
-        if not size:
-            return None, "the Texture setting is None"
-        if source.sequence is None or source.K is None:
-            return None, f"{source.path} has no sequence to bake the garment's texture from"
-        baked = bake_result_textures(source, size, parts=("cloth",))["cloth"]
-        folder = cls.texture_dir(collection_name, (source, target))
-        os.makedirs(folder, exist_ok=True)
-        path = os.path.join(folder, f"{name}_albedo.png")
-        write_bytes(path, encode_png(cv2.cvtColor(baked.image, cv2.COLOR_RGB2BGR), path))
-        return baked.loop_uvs, path
-
     def run(self, context):
         import os
 
         from ..core.body.garment_swap import swap_between_results
         from ..core.io.result import load_result
-        from ..scene.build import add_swapped_garment, result_path
+        from ..scene.build import (add_swapped_garment, cache_folder, result_path,
+                                   swapped_garment_texture)
 
         parts = active_reconstruction(context)
         collection = parts["armature"].users_collection[0]
@@ -299,22 +260,24 @@ class D3HUMAN_OT_swap_garment(_NeedsReconstruction):
         target = load_result(result_path(collection))
         swapped = swap_between_results(source, target)
         name = f"{collection.name}_garment_from_{os.path.basename(os.path.normpath(self.source))}"
-        # The swap keeps the source garment's faces, so its UVs and texture carry over.
-        loop_uvs, texture = self.garment_texture(
-            source, target, int(context.scene.d3human.texture_size), collection.name, name)
-        obj = add_swapped_garment(collection, swapped, target, name, loop_uvs,
-                                  texture if loop_uvs is not None else None)
+        size = int(context.scene.d3human.texture_size)
+        texture = swapped_garment_texture(
+            source, size, cache_folder(collection.name, unsaved_base=unsaved_cache_base()),
+            name, read_only=(target.path,))
+        obj = add_swapped_garment(collection, swapped, target, name, *(texture or ()))
         if self.hide_own:
             for garment in parts["garments"]:
                 garment.hide_set(True)
                 garment.hide_render = True
         context.view_layer.objects.active = obj
-        if loop_uvs is None:
+        if texture is None:
+            why = "the Texture setting is None" if not size else \
+                f"{source.path} has no sequence to bake the garment's texture from"
             self.report({'WARNING'}, f"Swapped the garment onto '{collection.name}' with a "
-                                     f"flat material: {texture}")
+                                     f"flat material: {why}")
         else:
             self.report({'INFO'}, f"Swapped the garment onto '{collection.name}', its texture "
-                                  f"in {texture}")
+                                  f"in {texture[1]}")
         return {'FINISHED'}
 
 

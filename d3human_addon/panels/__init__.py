@@ -3,6 +3,7 @@
 import bpy
 
 from .. import dependencies
+from .previews import result_preview
 
 CATEGORY = "Reconstruct"
 
@@ -183,40 +184,6 @@ class D3HUMAN_PT_export(_ReconstructPanel, bpy.types.Panel):
 
     def draw(self, context):
         self.layout.operator("d3human.export", icon='EXPORT')
-
-
-# Thumbnails of result folders, keyed by file and modification time so a newer preview
-# replaces the old; a preview collection may load images while a panel draws.
-_previews = {"collection": None}
-
-
-def result_preview(folder: str):
-    """The newest preview image in `folder`/previews (a stage's overlay of the
-    reconstruction on the input) as a loaded `ImagePreview`, None when there is none."""
-    import glob
-    import os
-
-    images = glob.glob(os.path.join(folder, "previews", "overlay_*.png")) if folder else []
-    if not images:
-        return None
-    newest = max(images, key=os.path.getmtime)
-    key = f"{newest}:{os.path.getmtime(newest)}"
-    collection = _previews["collection"]
-    if collection is None:
-        import bpy.utils.previews
-
-        collection = _previews["collection"] = bpy.utils.previews.new()
-    if key not in collection:
-        collection.load(key, newest, 'IMAGE')
-    return collection[key]
-
-
-def release_previews() -> None:
-    if _previews["collection"] is not None:
-        import bpy.utils.previews
-
-        bpy.utils.previews.remove(_previews["collection"])
-        _previews["collection"] = None
 
 
 def _draw_bone_map(layout, settings) -> None:

@@ -1,14 +1,19 @@
 """Build the rigged, animated reconstruction in the current Blender file.
 
 result folder -> core.io.result.load_result -> scene.build_job.prepare_build (textures,
-detail caches; no bpy, so it can run in a worker thread) -> `create_objects` here: in a
-collection, one armature, the body, one object per garment component, the input camera.
+detail caches, the garment cut into pieces; no bpy, so it can run in a worker thread) ->
+`create_objects` here: in a collection, the deform armature with its rest pose standing
+on the floor, the body, one object per garment piece (a connected part, cut where its
+texture changes colour, named by its kind: shirt, shorts, trousers, skirt, dress), the
+input camera; with the "rigify" rig also a Rigify control rig driving the armature and
+its (hidden) meta-rig. A swapped garment (`add_swapped_garment`) joins a built one.
 """
 
 from __future__ import annotations
 
 import os
 import tempfile
+import time
 from dataclasses import dataclass, field
 
 import bpy
@@ -125,15 +130,56 @@ def add_swapped_garment(collection, swapped, result_b, name: str,
     return obj
 
 
-def cache_folder(name: str, blend_path: str | None = None) -> str | None:
-    """Where the textures and detail caches of collection `name` go: a folder beside the
-    .blend at `blend_path` (default: the open one), `<blend name>_d3human/<name>`; None
-    while the .blend has no place yet."""
-    blend_path = blend_path or bpy.data.filepath
-    if not blend_path:
+def swapped_garment_texture(source, size: int, folder: str, name: str,
+                            read_only=()) -> tuple[np.ndarray, str] | None:
+    """The texture of the garment of `source` (a `core.io.result.ResultFolder`) for a
+    swapped copy of it (the swap keeps its faces, so its UVs and texture carry over):
+    baked from the source's own sequence, `size` pixels square, and written as
+    `<name>_albedo.png` into `folder` (made if missing), or into a new temporary folder
+    should `folder` lie inside the source's result folder or one of the folders
+    `read_only` (result folders are only read).
+
+    Returns (loop UVs (F*3, 2) float, PNG path), or None when nothing is baked: `size` 0,
+    or the source has no sequence or camera (`scene.build_job.bakes_textures`).
+    """
+    from ..core.render.texture import bake_result_textures
+    from .build_job import bakes_textures, write_png
+
+    if not bakes_textures(source, size):
         return None
-    folder, stem = os.path.split(os.path.abspath(blend_path))
-    return os.path.join(folder, os.path.splitext(stem)[0] + "_d3human", name)
+    baked = bake_result_textures(source, size, parts=("cloth",))["cloth"]
+    if any(_inside(folder, root) for root in (source.path, *read_only)):
+        folder = tempfile.mkdtemp(prefix="d3human-swap-")
+    os.makedirs(folder, exist_ok=True)
+    path = os.path.join(folder, f"{name}_albedo.png")
+    write_png(path, baked.image)
+    return baked.loop_uvs, path
+
+
+def _inside(path, root) -> bool:
+    """Whether `path` is `root` or lies under it (a path on another drive does not)."""
+    path, root = os.path.abspath(path), os.path.abspath(root)
+    try:
+        return os.path.commonpath([path, root]) == root
+    except ValueError:  # another drive (Windows)
+        return False
+
+
+def cache_folder(name: str, blend_path: str | None = None,
+                 unsaved_base: str | None = None) -> str:
+    """Where the textures and detail caches of collection `name` go (Build Scene's and
+    Swap Garment's): beside the .blend at `blend_path` (default: the open one),
+    `<blend name>_d3human/<name>`; while the .blend has no place yet, a new
+    `unsaved_builds/<name>-<date>-<time>` under `unsaved_base` (the Cache Folder
+    preference), else a new temporary folder."""
+    blend_path = blend_path or bpy.data.filepath
+    if blend_path:
+        folder, stem = os.path.split(os.path.abspath(blend_path))
+        return os.path.join(folder, os.path.splitext(stem)[0] + "_d3human", name)
+    if unsaved_base:
+        return os.path.join(os.path.abspath(unsaved_base), "unsaved_builds",
+                            f"{name}-{time.strftime('%Y%m%d-%H%M%S')}")
+    return tempfile.mkdtemp(prefix="d3human-build-")
 
 
 def _stored_path(path: str, relative: bool) -> str:
@@ -147,14 +193,18 @@ def _stored_path(path: str, relative: bool) -> str:
 
 
 def create_objects(prepared, with_camera: bool = True, blend_path: str | None = None,
-                   scene=None, rig: str = "body") -> BuiltScene:
+                   scene=None, rig="body") -> BuiltScene:
     """The Blender objects of a `scene.build_job.PreparedBuild`, in a new collection of
     `scene` (default: the current one) named as it was prepared (on the main thread: it
     is all bpy). Texture and Mesh Cache paths are stored relative to the open .blend
     ('//') when it is saved and is the one meant (`blend_path` None or the open file);
     saving an unsaved .blend makes them relative too. `rig`: a `core.rig_kinds` name
-    (`scene.rig`); the armature's rest pose stands on the floor (`prepared.rest_shift`)."""
+    (`scene.rig`), or its `core.body.rig_names.RigBones` when already worked out; the
+    armature's rest pose stands on the floor (`prepared.rest_shift`)."""
+    from ..core.body.rig_names import RigBones, result_rig_bones
+
     result = prepared.result
+    bones = rig if isinstance(rig, RigBones) else result_rig_bones(result, rig)
     scene = scene or bpy.context.scene
     relative = bool(bpy.data.filepath) and (
         blend_path is None or os.path.abspath(blend_path) == os.path.abspath(bpy.data.filepath))
@@ -166,7 +216,7 @@ def create_objects(prepared, with_camera: bool = True, blend_path: str | None = 
         mats[part] = _flat_material(f"d3human_{part}", color) if path is None else \
             materials.image_material(f"{name}_{part}", _stored_path(path, relative))
     deform = rigging.deform_armature(f"{name}_armature", result, prepared.rest_shift,
-                                     collection, rig)
+                                     collection, bones)
     armature.animate_armature(deform, result.bone_names, result.parents,
                               result.bone_transforms, name=f"{name}_motion")
     deform[ROLE] = "armature"
@@ -191,10 +241,15 @@ def create_objects(prepared, with_camera: bool = True, blend_path: str | None = 
             built.body = obj
         else:
             built.garments.append(obj)
-    if rig == "rigify":
-        built.controls, metarig = rigging.add_rigify_controls(
-            deform, result, next(m.verts for m in prepared.meshes if m.role == "body"),
-            collection, name, scene)
+    if bones.kind == "rigify":
+        try:
+            built.controls, metarig = rigging.add_rigify_controls(
+                deform, result, bones.layout,
+                next(m.verts for m in prepared.meshes if m.role == "body"), collection, name,
+                scene)
+        except BaseException:  # no half-built reconstruction left behind
+            _remove_built(collection)
+            raise
         built.controls[ROLE], metarig[ROLE] = "controls", "metarig"
     record_result_path(collection, str(result.path), blend_path)
     scene.frame_start, scene.frame_end = 0, result.frames - 1
@@ -204,6 +259,16 @@ def create_objects(prepared, with_camera: bool = True, blend_path: str | None = 
         built.camera = _camera(result, name, collection)
         built.camera[ROLE] = "camera"
     return built
+
+
+def _remove_built(collection) -> None:
+    """Remove a collection `create_objects` was making, leaving edit or pose mode first
+    (Rigify may stop in either)."""
+    for obj in collection.all_objects:
+        if obj.mode != 'OBJECT':
+            with bpy.context.temp_override(active_object=obj, object=obj):
+                bpy.ops.object.mode_set(mode='OBJECT')
+    objects.remove_collection(collection)
 
 
 def build_scene(result, name: str = "reconstruction", cache_dir: str | None = None,
@@ -216,8 +281,8 @@ def build_scene(result, name: str = "reconstruction", cache_dir: str | None = No
 
     Args:
         cache_dir: where the baked textures and PC2 detail caches go; default
-            `cache_folder` (beside the .blend), or a new temporary folder while the
-            .blend has no place. Nothing is written into the result folder.
+            `cache_folder` (beside the .blend, or a new temporary folder while the
+            .blend has no place). Nothing is written into the result folder.
         texture_size: albedo texture size; 0 skips texture baking.
         blend_path: where the .blend will be saved (default: the open one), for the
             cache folder and the collection's relative result path.
@@ -226,12 +291,13 @@ def build_scene(result, name: str = "reconstruction", cache_dir: str | None = No
         rig: "body", "mixamo", "unreal" or "rigify" (`core.rig_kinds`, `scene.rig`).
     Frame k of the sequence is Blender frame k.
     """
+    from ..core.body.rig_names import result_rig_bones
     from .build_job import prepare_build
 
-    rigging.bone_names_and_groups(result, rig)  # a wrong rig fails before the slow part
+    rig = result_rig_bones(result, rig)  # a wrong rig fails before the slow part
     name = objects.unique_collection_name(name)
     if cache_dir is None:
-        cache_dir = cache_folder(name, blend_path) or tempfile.mkdtemp(prefix="d3human-build-")
+        cache_dir = cache_folder(name, blend_path)
     prepared = prepare_build(result, name, cache_dir, texture_size, shape_keys)
     return create_objects(prepared, with_camera, blend_path, rig=rig)
 

@@ -1,5 +1,9 @@
 """The slow half of Build Scene, safe off Blender's main thread: loading the result
-folder, baking the albedo textures, writing them and the per-frame detail caches.
+folder, baking the albedo textures, cutting the garment into pieces (its connected parts,
+cut where the cloth texture changes colour, each named by its `core.garment_kinds` kind),
+moving the rest shapes onto the floor (`core.body.skeleton_layout.floor_shift`; the
+armature's rest pose moves with them), writing the textures and the per-frame detail
+caches.
 
 `prepare_build` returns a `PreparedBuild` of plain arrays and file paths and
 `scene.build.create_objects` makes the Blender objects from it on the main thread;
@@ -150,7 +154,7 @@ def prepare_build(result, name: str, cache_dir: str, texture_size: int = 1024,
         prepared = PreparedBuild(result, name, cache_dir, shape_keys)
         for part, texture in baked.items():
             path = os.path.join(cache_dir, f"{name}_{part}_albedo.png")
-            _write_png(path, texture.image)
+            write_png(path, texture.image)
             written.append(path)
             prepared.textures[part] = path
         prepared.meshes = _meshes(result, name, baked.get("body"), baked.get("cloth"))
@@ -179,7 +183,8 @@ def prepare_build(result, name: str, cache_dir: str, texture_size: int = 1024,
         raise
 
 
-def _write_png(path: str, rgb: np.ndarray) -> None:
+def write_png(path: str, rgb: np.ndarray) -> None:
+    """`rgb` (H, W, 3) uint8, RGB order, as a PNG at `path` (written atomically)."""
     import cv2
 
     from ..core.io.atomic import write_bytes

@@ -11,6 +11,8 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
+from .objects import select_only
+
 PIN_GROUP = "cloth_pin"
 DEFAULT_HUG = 0.02          # metres: a garment vertex this close to the body hugs it
 DEFAULT_PIN_WIDTH = 0.045   # metres: reach of the pinned band from a support (and falloff)
@@ -72,10 +74,7 @@ def preview_pins(garment) -> None:
     view_layer = bpy.context.view_layer
     if view_layer.objects.active is not None and view_layer.objects.active.mode != 'OBJECT':
         bpy.ops.object.mode_set(mode='OBJECT')
-    for obj in view_layer.objects.selected:
-        obj.select_set(False)
-    garment.select_set(True)
-    view_layer.objects.active = garment
+    select_only([garment], view_layer)
     bpy.ops.object.mode_set(mode='WEIGHT_PAINT')
 
 

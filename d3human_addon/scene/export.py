@@ -16,21 +16,14 @@ import bpy
 
 # Plain data (no numpy, no torch), read when WRITERS is made.
 from ..core.export_formats import EXPORT_FORMATS, influence_limit, writer_of
-
-
-def _select_only(objects) -> None:
-    for obj in bpy.context.view_layer.objects:
-        obj.select_set(False)
-    for obj in objects:
-        obj.select_set(True)
-    bpy.context.view_layer.objects.active = objects[0]
+from .objects import select_only
 
 
 def export_glb(path: str, objects) -> None:
     """Rigged, animated avatar as .glb (textures packed inside). The active actions (the
     armature's and the per-frame detail shape keys') merge into one animation, so a
     player runs the detail with the motion."""
-    _select_only(objects)
+    select_only(objects)
     bpy.ops.export_scene.gltf(filepath=path, export_format='GLB', use_selection=True,
                               export_animations=True, export_skins=True,
                               export_animation_mode='ACTIVE_ACTIONS',
@@ -38,7 +31,7 @@ def export_glb(path: str, objects) -> None:
 
 
 def export_fbx(path: str, objects) -> None:
-    _select_only(objects)
+    select_only(objects)
     bpy.ops.export_scene.fbx(filepath=path, use_selection=True, bake_anim=True,
                              add_leaf_bones=False, path_mode='COPY', embed_textures=True,
                              object_types={'ARMATURE', 'MESH'})
@@ -46,7 +39,7 @@ def export_fbx(path: str, objects) -> None:
 
 def export_alembic(path: str, objects, frame_start: int, frame_end: int) -> None:
     """Baked per-frame geometry (e.g. a simulated garment) as Alembic."""
-    _select_only(objects)
+    select_only(objects)
     bpy.ops.wm.alembic_export(filepath=path, selected=True, start=frame_start,
                               end=frame_end, evaluation_mode='RENDER')
 
@@ -63,7 +56,7 @@ def _limit_influences(obj, bone_names, max_influences: int) -> None:
         return
     # These operators work on the view layer's selection (a context override is ignored):
     # the copy alone, never the user's objects.
-    _select_only([obj])
+    select_only([obj])
     bpy.ops.object.vertex_group_limit_total(group_select_mode='ALL', limit=max_influences)
     bpy.ops.object.vertex_group_normalize_all(group_select_mode='ALL', lock_active=False)
 
@@ -127,14 +120,14 @@ def export_fbx_preset(path: str, rig, meshes, preset, max_influences: int) -> No
     One take, the current animation, sampled every frame without simplification.
     """
     with engine_copies(rig, meshes, max_influences) as copies:
-        _select_only([rig, *copies])
+        select_only([rig, *copies])
         bpy.ops.export_scene.fbx(
             filepath=path, use_selection=True, object_types={'ARMATURE', 'MESH'},
             axis_forward=preset.forward, axis_up=preset.up, global_scale=1.0,
             apply_unit_scale=False,
             apply_scale_options='FBX_SCALE_ALL' if preset.units == "m" else 'FBX_SCALE_NONE',
             bake_space_transform=False, use_mesh_modifiers=False, add_leaf_bones=False,
-            primary_bone_axis=preset.bone_axes[0], secondary_bone_axis=preset.bone_axes[1],
+            primary_bone_axis='Y', secondary_bone_axis='X',  # Blender's own bone axes
             armature_nodetype='NULL', bake_anim=True, bake_anim_use_all_bones=True,
             bake_anim_use_nla_strips=False, bake_anim_use_all_actions=False,
             bake_anim_force_startend_keying=True, bake_anim_step=1.0,
@@ -148,7 +141,7 @@ def export_gltf_preset(path: str, rig, meshes, preset, max_influences: int) -> N
     if (preset.forward, preset.up, preset.units) != ("-Z", "Y", "m"):
         raise ValueError(f"glTF is Y up in metres, not {preset}")
     with engine_copies(rig, meshes, max_influences) as copies:
-        _select_only([rig, *copies])
+        select_only([rig, *copies])
         bpy.ops.export_scene.gltf(
             filepath=path, export_format='GLB', use_selection=True, export_yup=True,
             export_apply=False, export_animations=True,

@@ -26,6 +26,36 @@ def new_collection(name: str, parent: bpy.types.Collection | None = None):
     return collection
 
 
+def remove_collection(collection: bpy.types.Collection) -> None:
+    """Remove `collection`, its child collections and all their objects, with the objects'
+    data (meshes, armatures, ...) and actions once nothing else uses them."""
+    data, actions = [], []
+    for obj in collection.all_objects:
+        data.append(obj.data)
+        for owner in (obj, obj.data, getattr(obj.data, "shape_keys", None)):
+            animation = getattr(owner, "animation_data", None)
+            if animation is not None and animation.action is not None:
+                actions.append(animation.action)
+    children = list(collection.children_recursive)
+    bpy.data.batch_remove(list(collection.all_objects))
+    bpy.data.batch_remove([*children, collection])
+    # Shape keys go with their mesh, so the actions are counted after the data is gone.
+    bpy.data.batch_remove({block for block in data if block is not None and block.users == 0})
+    bpy.data.batch_remove({action for action in actions if action.users == 0})
+
+
+def select_only(objects, view_layer=None) -> None:
+    """Select `objects` and nothing else in `view_layer` (default: the current one), the
+    first of them the active object."""
+    objects = list(objects)
+    view_layer = view_layer or bpy.context.view_layer
+    for obj in list(view_layer.objects.selected):
+        obj.select_set(False, view_layer=view_layer)
+    for obj in objects:
+        obj.select_set(True, view_layer=view_layer)
+    view_layer.objects.active = objects[0] if objects else None
+
+
 def mesh_object(name: str, verts: np.ndarray, faces: np.ndarray,
                 collection: bpy.types.Collection, smooth: bool = True) -> bpy.types.Object:
     """A mesh object from (V,3) float vertices and (F,3) int triangles."""

@@ -2,7 +2,8 @@
 bones, standing on the floor, in Body / Fingers / Face bone collections (fingers and face
 hidden), its bones named as the body model's ("body", "rigify") or as an engine's
 ("mixamo", "unreal": `core.body.engine_names`); and for "rigify" a control rig that drives
-it.
+it. The names, collections and skeleton layout come from `core.body.rig_names.RigBones`,
+worked out once per build, before its slow half.
 
 Rigify: the human meta-rig is fitted to the reconstruction's joints
 (`core.body.metarig_fit`) and generated with `pose.rigify_generate`. Every deform bone
@@ -22,9 +23,8 @@ import bpy
 import numpy as np
 from mathutils import Matrix, Vector
 
-from . import armature
+from . import armature, objects
 
-RIG = "d3human_rig"  # custom property of the deform armature: its `core.rig_kinds` name
 DRIVE = "d3human_drive"  # custom property of a Rigify control rig: its influence, 0..1
 HIDDEN_GROUPS = ("Fingers", "Face")
 HELPER_PREFIX = "D3H-"
@@ -32,54 +32,18 @@ HELPER_COLLECTION = "D3Human"
 FK_ARMS = ("upper_arm_parent.L", "upper_arm_parent.R")
 
 
-def _skin_source(result) -> str:
-    return str(result.path / "skin.npz") if getattr(result, "path", None) else "the skeleton"
-
-
-def _layout(result):
-    from ..core.body.skeleton_layout import skeleton_layout
-
-    return skeleton_layout(list(result.bone_names), result.parents, result.rest_joints,
-                           source=_skin_source(result))
-
-
-def bone_names_and_groups(result, kind: str) -> tuple[list[str], list[str]]:
-    """(the armature's name of each body bone, its bone collection) for rig `kind`. A
-    skeleton whose parts are not found keeps every bone in "Body" for the "body" rig and
-    raises InputError (naming the result's skin.npz) for the others; so does, for
-    "rigify", a skeleton Rigify's meta-rig does not fit (no neck)."""
-    from ..core.body.engine_names import engine_bone_names
-    from ..core.body.metarig_fit import fit_metarig
-    from ..core.errors import InputError
-    from ..core.rig_kinds import rig_kind
-
-    rig_kind(kind)
-    names = list(result.bone_names)
-    try:
-        layout = _layout(result)
-    except InputError:
-        if kind != "body":
-            raise
-        return names, ["Body"] * len(names)
-    if kind in ("mixamo", "unreal"):
-        names = engine_bone_names(names, layout, kind)
-    if kind == "rigify":
-        fit_metarig(layout, result.rest_joints, source=_skin_source(result))
-    return names, layout.bone_groups()
-
-
-def deform_armature(name: str, result, rest_shift, collection, kind: str = "body"):
-    """The deform armature of `result` (a `core.io.result.ResultFolder`) for rig `kind`,
-    its rest pose the canonical one moved by `rest_shift` (3,), unanimated (animate it with
+def deform_armature(name: str, result, rest_shift, collection, bones):
+    """The deform armature of `result` (a `core.io.result.ResultFolder`) for its rig's
+    `bones` (`core.body.rig_names.RigBones`: its bones' names and collections), its rest
+    pose the canonical one moved by `rest_shift` (3,), unanimated (animate it with
     `armature.animate_armature` and the body model's transforms)."""
-    names, groups = bone_names_and_groups(result, kind)
     shift = np.asarray(rest_shift, dtype=np.float64).reshape(3)
-    obj = armature.build_armature(name, names, result.parents,
+    obj = armature.build_armature(name, bones.names, result.parents,
                                   np.asarray(result.rest_joints, np.float64) + shift, collection)
-    obj[armature.BONE_NAMES] = names
+    obj[armature.BONE_NAMES] = bones.names
     obj[armature.REST_SHIFT] = [float(v) for v in shift]
-    obj[RIG] = kind
-    armature.assign_bone_collections(obj, dict(zip(names, groups)), hidden=HIDDEN_GROUPS)
+    armature.assign_bone_collections(obj, dict(zip(bones.names, bones.groups)),
+                                     hidden=HIDDEN_GROUPS)
     return obj
 
 
@@ -101,10 +65,7 @@ def _context(scene, obj):
     """A context of `scene` with `obj` its view layer's active, selected object (not
     pinned: Rigify makes the rig it generates the active one)."""
     view_layer = _view_layer(scene)
-    for other in view_layer.objects.selected:
-        other.select_set(False, view_layer=view_layer)
-    view_layer.objects.active = obj
-    obj.select_set(True, view_layer=view_layer)
+    objects.select_only([obj], view_layer)
     return bpy.context.temp_override(scene=scene, view_layer=view_layer)
 
 
@@ -202,17 +163,18 @@ def _drive(deform, controls, names: list[str]) -> None:
         variable.targets[0].data_path = f'["{DRIVE}"]'
 
 
-def add_rigify_controls(deform, result, body_verts, collection, name: str, scene=None):
+def add_rigify_controls(deform, result, layout, body_verts, collection, name: str,
+                        scene=None):
     """A Rigify control rig driving `deform` (made by `deform_armature`), fitted to the
-    rest body `body_verts` (V, 3, armature space); returns (control rig, meta-rig)."""
+    skeleton's `layout` (the "rigify" `RigBones.layout`, checked to fit) and the rest body
+    `body_verts` (V, 3, armature space); returns (control rig, meta-rig)."""
     from ..core.body.metarig_fit import fit_metarig
 
     scene = scene or bpy.context.scene
     _enable_rigify()
     names = armature.deform_names(deform, result.bone_names)
     joints = np.asarray(result.rest_joints, np.float64) + armature.rest_shift(deform)
-    layout = _layout(result)
-    fit = fit_metarig(layout, joints, body_verts, source=_skin_source(result))
+    fit = fit_metarig(layout, joints, body_verts)
     metarig = _metarig(f"{name}_metarig", fit, collection, scene)
     controls = _generate(metarig, f"{name}_rig", collection, scene)
     _add_helpers(controls, deform, names, fit.follows, scene)

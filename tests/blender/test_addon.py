@@ -119,14 +119,16 @@ def test_tooltips_are_one_clean_line(addon_module):
     assert described["prepare_cloth"].startswith("Simulate the garments as cloth")
 
 
-def test_result_panel_shows_the_newest_preview(addon_module, tmp_path):
+def test_result_panel_shows_the_newest_preview(addon_module, tmp_path, monkeypatch):
     import importlib
     import os
 
     import numpy as np
 
-    panels = importlib.import_module(addon_module + ".panels")
-    assert panels.result_preview(str(tmp_path)) is None
+    previews = importlib.import_module(addon_module + ".panels.previews")
+    now = [0.0]
+    monkeypatch.setattr(previews, "_clock", lambda: now[0])
+    assert previews.result_preview(str(tmp_path)) is None
     (tmp_path / "previews").mkdir()
 
     def overlay(name, age):
@@ -137,12 +139,22 @@ def test_result_panel_shows_the_newest_preview(addon_module, tmp_path):
         image.save()
         os.utime(path, (age, age))
 
+    now[0] += previews.RELIST_S  # the empty listing above is kept for a second
     overlay("overlay_000003", 1000)
-    first = panels.result_preview(str(tmp_path))
-    assert first is not None and panels.result_preview(str(tmp_path)) == first  # loaded once
+    first = previews.result_preview(str(tmp_path))
+    assert first is not None and previews.result_preview(str(tmp_path)) == first  # loaded once
+    collection = previews._previews["collection"]
+    (first_key,) = collection
+    assert first_key.startswith(str(tmp_path / "previews" / "overlay_000003.png:"))
     overlay("overlay_000001", 2000)  # a later stage's preview, of an earlier frame
-    newer = panels.result_preview(str(tmp_path))
-    assert newer != first and len(panels._previews["collection"]) == 2
+    now[0] += previews.RELIST_S / 2
+    assert previews.result_preview(str(tmp_path)) == first  # not listed again yet
+    assert list(collection) == [first_key]
+    now[0] += previews.RELIST_S / 2
+    newer = previews.result_preview(str(tmp_path))
+    (newer_key,) = collection  # the old one released
+    assert newer_key.startswith(str(tmp_path / "previews" / "overlay_000001.png:"))
+    assert collection[newer_key] == newer
 
 
 def test_register_unregister_three_times_leaves_nothing(addon_module):

@@ -138,3 +138,35 @@ def test_a_result_moved_with_its_sequence_builds_from_another_folder(clean_scene
                         texture_size=64)
     assert built.camera is not None and clean_scene.render.resolution_x == result.width
     assert len(built.body.data.vertices) == len(result.body_verts)
+
+
+def test_a_failed_rigify_build_leaves_no_half_built_collection(clean_scene, gt_result,
+                                                               tmp_path, monkeypatch):
+    from d3human_addon.scene import build
+
+    def failing(deform, *args):
+        """Stops as Rigify can: a meta-rig left in edit mode, widgets already made."""
+        collection = deform.users_collection[0]
+        name = collection.name
+        metarig = bpy.data.objects.new(f"{name}_metarig",
+                                       bpy.data.armatures.new(f"{name}_metarig"))
+        collection.objects.link(metarig)
+        widgets = bpy.data.collections.new(f"{name}_widgets")
+        collection.children.link(widgets)
+        widgets.objects.link(bpy.data.objects.new("WGT-hand", bpy.data.meshes.new("WGT")))
+        bpy.context.view_layer.objects.active = metarig
+        metarig.select_set(True)
+        bpy.ops.object.mode_set(mode='EDIT')
+        raise RuntimeError("Rigify generated no bone 'hand.L'")
+
+    def data_names():
+        return {kind: sorted(getattr(bpy.data, kind).keys())
+                for kind in ("collections", "objects", "meshes", "armatures", "actions")}
+
+    monkeypatch.setattr(build.rigging, "add_rigify_controls", failing)
+    before = data_names()
+    with pytest.raises(RuntimeError, match="generated no bone 'hand.L'"):
+        build_scene(gt_result, name="half", cache_dir=str(tmp_path), texture_size=0,
+                    with_camera=False, rig="rigify")
+    assert data_names() == before
+    assert bpy.context.object is None

@@ -50,6 +50,22 @@ def build_avatar(tmp_path, frames=5):
     return rig, body
 
 
+def test_select_only_selects_just_those_objects_in_its_view_layer(clean_scene):
+    collection = objects.ensure_collection("picks")
+    a, b, c = (objects.mesh_object(n, np.eye(3), [[0, 1, 2]], collection) for n in "abc")
+    layer = clean_scene.view_layers[0]
+    other = clean_scene.view_layers.new("other")
+    for obj in (a, b):
+        obj.select_set(True, view_layer=other)
+    a.select_set(True, view_layer=layer)
+    objects.select_only([c, b], layer)
+    assert [o.name for o in layer.objects if o.select_get(view_layer=layer)] == ["b", "c"]
+    assert layer.objects.active == c
+    # Another view layer's selection is its own.
+    assert [o.name for o in other.objects if o.select_get(view_layer=other)] == ["a", "b"]
+    clean_scene.view_layers.remove(other)
+
+
 def test_glb_and_fbx_round_trip(clean_scene, tmp_path):
     rig, body = build_avatar(tmp_path)
     glb, fbx = str(tmp_path / "avatar.glb"), str(tmp_path / "avatar.fbx")

@@ -57,3 +57,28 @@ def test_result_path_survives_moves_and_other_working_directories(addon_module, 
     shutil.rmtree(moved / "result")
     with pytest.raises(InputError, match="its result folder is gone"):
         result_path(_collection())
+
+
+def test_cache_folder_is_beside_the_blend_else_under_the_base_else_temporary(clean_scene,
+                                                                              tmp_path):
+    import os
+    import re
+
+    from d3human_addon.scene.build import cache_folder
+
+    if bpy.data.filepath:
+        bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
+    blend = tmp_path / "shot" / "scene.blend"
+    assert cache_folder("gt", str(blend)) == str(tmp_path / "shot" / "scene_d3human" / "gt")
+    assert cache_folder("gt", str(blend), str(tmp_path / "base")) == \
+        str(tmp_path / "shot" / "scene_d3human" / "gt")
+    unsaved = cache_folder("gt", unsaved_base=str(tmp_path / "base"))
+    assert os.path.dirname(unsaved) == str(tmp_path / "base" / "unsaved_builds")
+    assert re.fullmatch(r"gt-\d{8}-\d{6}", os.path.basename(unsaved))
+    assert not os.path.exists(unsaved)  # made by whoever writes into it
+    temporary = cache_folder("gt")
+    try:
+        assert os.path.isdir(temporary) and not os.listdir(temporary)
+        assert os.path.basename(temporary).startswith("d3human-build-")
+    finally:
+        os.rmdir(temporary)

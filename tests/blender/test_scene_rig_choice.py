@@ -10,7 +10,7 @@ from d3human_addon.core.errors import InputError
 from d3human_addon.core.io.atomic import save_npz
 from d3human_addon.core.io.pc2 import read_pc2
 from d3human_addon.core.io.result import load_result
-from d3human_addon.scene import armature, objects, rig
+from d3human_addon.scene import armature, objects
 from d3human_addon.scene.build import build_scene
 from tests.blender.conftest import make_gt_result
 from tests.blender.test_scene_rig import evaluated_world_verts, lbs
@@ -129,16 +129,27 @@ def test_an_unknown_rig_is_refused_before_anything_is_built(clean_scene, detaile
     assert not list(tmp_path.iterdir()) and not bpy.data.objects
 
 
-def test_a_skeleton_without_limbs_gets_no_engine_names(clean_scene, detailed):
-    from dataclasses import replace
+def test_the_operator_refuses_rigify_without_a_neck_before_the_build(
+        addon_module, clean_scene, detailed, tmp_path):
+    """The head moved onto the chest: Rigify's meta-rig has no neck to fit, and the
+    operator says so before it starts the background job."""
+    import shutil
 
-    chain = replace(detailed, bone_names=["a", "b", "c"], parents=np.array([-1, 0, 1]),
-                    rest_joints=np.array([[0, 0, 0.0], [0, 0, 0.5], [0, 0, 1.0]]))
-    assert rig.bone_names_and_groups(chain, "body") == (["a", "b", "c"], ["Body"] * 3)
-    with pytest.raises(InputError) as err:
-        rig.bone_names_and_groups(chain, "unreal")
-    assert str(err.value).startswith(str(detailed.path / "skin.npz"))
-    assert "two legs and two arms" in str(err.value)
+    folder = tmp_path / "no_neck"
+    shutil.copytree(detailed.path, folder)
+    names = list(detailed.bone_names)
+    parents = np.asarray(detailed.parents).copy()
+    parents[names.index("head")] = parents[names.index("neck01")]
+    skin = dict(np.load(folder / "skin.npz"))
+    save_npz(folder / "skin.npz", **dict(skin, parents=parents.astype(np.int32)))
+    settings = bpy.context.scene.d3human
+    settings.result_dir, settings.texture_size, settings.rig = str(folder), "0", 'RIGIFY'
+    settings.job_status = "before"
+    with pytest.raises(RuntimeError) as err:
+        bpy.ops.d3human.build_scene()
+    assert (f"{folder / 'skin.npz'}: a Rigify rig needs neck bones between the chest and "
+            "the head") in str(err.value)
+    assert settings.job_status == "before" and not bpy.data.objects
 
 
 def arm_and_feet(result):
@@ -201,7 +212,7 @@ def test_build_blend_takes_the_rig(detailed, tmp_path, capsys):
     assert cli.main(["build-blend", str(detailed.path), "--out", str(out), "--texture-size",
                      "0", "--rig", "unreal"]) == 0
     rig_obj = next(o for o in bpy.data.objects if o.get("d3human_role") == "armature")
-    assert "pelvis" in rig_obj.data.bones and rig_obj.get("d3human_rig") == "unreal"
+    assert "pelvis" in rig_obj.data.bones
     with pytest.raises(SystemExit) as exit_info:
         cli.main(["build-blend", str(detailed.path), "--out", str(out), "--rig", "maya"])
     assert exit_info.value.code == 2 and "invalid choice: 'maya'" in capsys.readouterr().err

@@ -107,3 +107,56 @@ def test_a_garment_without_its_sequence_keeps_a_flat_material(addon_module, clea
     assert swapped.active_material.name.startswith("d3human_cloth")
     out = capfd.readouterr()
     assert "flat material" in out.out + out.err and str(moved) in out.out + out.err
+
+
+def test_a_swapped_garment_texture_is_never_written_into_a_result_folder(people):
+    from d3human_addon.scene.build import swapped_garment_texture
+
+    a, b = people
+    before = [snapshot(r.path) for r in people]
+    for inside in (a.path / "textures", b.path):
+        loop_uvs, png = swapped_garment_texture(a, 32, str(inside), "swap", read_only=(b.path,))
+        assert os.path.isfile(png) and os.path.basename(png) == "swap_albedo.png"
+        assert not any(os.path.commonpath([png, str(r.path)]) == str(r.path) for r in people)
+        assert loop_uvs.shape == (3 * len(a.cloth_faces), 2)
+        shutil.rmtree(os.path.dirname(png))
+    assert [snapshot(r.path) for r in people] == before
+
+
+def test_a_swapped_garment_texture_needs_a_size_and_the_source_sequence(people, tmp_path):
+    from d3human_addon.scene.build import swapped_garment_texture
+
+    a, _ = people
+    assert swapped_garment_texture(a, 0, str(tmp_path / "none"), "swap") is None
+    assert not (tmp_path / "none").exists()
+
+
+def test_a_folder_on_another_drive_is_not_inside_a_result(monkeypatch, tmp_path):
+    from d3human_addon.scene import build
+
+    assert build._inside(str(tmp_path / "result" / "textures"), str(tmp_path / "result"))
+    assert not build._inside(str(tmp_path / "results"), str(tmp_path / "result"))
+
+    def other_drives(paths):
+        raise ValueError("Paths don't have the same drive")
+
+    monkeypatch.setattr(build.os.path, "commonpath", other_drives)
+    assert not build._inside("D:\\cache\\textures", "C:\\shots\\result")
+
+
+def test_an_unsaved_blend_keeps_the_swapped_texture_under_the_cache_folder(
+        addon_module, clean_scene, people, tmp_path):
+    a, b = people
+    if bpy.data.filepath:
+        bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
+    prefs = bpy.context.preferences.addons[addon_module].preferences
+    prefs.cache_dir = str(tmp_path / "cache")
+    try:
+        build_b(b)
+        bpy.context.scene.d3human.texture_size = "256"
+        assert bpy.ops.d3human.swap_garment(source=str(a.path)) == {'FINISHED'}
+    finally:
+        prefs.cache_dir = ""
+    (image,) = texture_images(bpy.context.view_layer.objects.active)
+    assert image.filepath.startswith(str(tmp_path / "cache" / "unsaved_builds" / ""))
+    assert os.path.isfile(image.filepath)

@@ -18,8 +18,8 @@ an engine name took it.
 
 from __future__ import annotations
 
-import numpy as np
-
+from ..naming import unique_name
+from ..spacing import evenly_spaced
 from .skeleton_layout import FINGER_NAMES, SkeletonLayout
 
 ENGINES = ("mixamo", "unreal")
@@ -28,9 +28,7 @@ MIXAMO_PREFIX = "mixamorig:"
 
 def _spread(bones, slots: int) -> list[int]:
     """Up to `slots` of `bones`, first and last kept, evenly between."""
-    if len(bones) <= slots:
-        return list(bones)
-    return [bones[k] for k in np.round(np.linspace(0, len(bones) - 1, slots)).astype(int)]
+    return [bones[k] for k in evenly_spaced(len(bones), slots)]
 
 
 def _mixamo(layout: SkeletonLayout) -> dict[int, str]:
@@ -92,10 +90,7 @@ def engine_bone_names(bone_names: list[str], layout: SkeletonLayout, engine: str
         if j in given:
             out.append(given[j])
             continue
-        name, number = own, 0
-        while name in taken:
-            number += 1
-            name = f"{own}.{number:03d}"
+        name = unique_name(own, taken)
         taken.add(name)
         out.append(name)
     return out

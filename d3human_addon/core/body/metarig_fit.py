@@ -7,10 +7,12 @@ bones (spine .. spine.003) from the hips to the base of the neck, the neck's two
 body; shoulder, upper arm, forearm, hand, palms and fingers; thigh, shin, foot, toe and
 heel. A chain of the meta-rig takes the skeleton's joints where it has as many or more
 (spread evenly, the ends kept), else points evenly spaced along it. Each skeleton bone
-then follows the generated deform bone (DEF-...) of the meta-rig bone it lies in; a bone
-with no counterpart (anny's toes, eyes) follows its nearest ancestor's, and bones below
-the hips the rig's root. Limbs get one Rigify segment per skeleton bone of the upper arm
-(or thigh), at most three, so anny's twist bones follow Rigify's twist segments.
+then follows the generated deform bone (DEF-...) of the meta-rig bone it lies in: every
+bone below a foot (anny's toes) the toe's, a leg's hip bones (anny's pelvis.L) the first
+torso bone's, the up-chain bones below the hips the rig's root, and any other bone with
+no counterpart (anny's eyes) its nearest ancestor's. An arm or leg gets as many Rigify
+segments as the longer of its upper and lower part has skeleton bones, at most three, so
+anny's twist bones follow Rigify's twist segments.
 
 Rest positions are the armature's (on the floor: see `skeleton_layout.floor_shift`);
 `verts`, the rest body in the same space, places the top of the head, the heels and the
@@ -24,6 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError
+from ..geometry.polyline import arc_lengths
+from ..spacing import evenly_spaced
 from .skeleton_layout import SIDES, SkeletonLayout
 
 DEF_PREFIX = "DEF-"
@@ -58,14 +62,13 @@ def def_name(bone: str, segment: int = 0) -> str:
 def _fit_chain(points: np.ndarray, bones: int) -> tuple[np.ndarray, np.ndarray]:
     """(bones + 1, 3) joints on the polyline `points` (n, 3), and for each of its n - 1
     segments the chain bone its start lies in."""
-    along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    along = arc_lengths(points)
     distinct = [0]
     for k in range(1, len(points)):
         if along[k] > along[distinct[-1]] + 1e-4:
             distinct.append(k)
     if len(distinct) - 1 >= bones:
-        picks = np.asarray(distinct)[np.round(np.linspace(0, len(distinct) - 1, bones + 1))
-                                     .astype(int)]
+        picks = np.asarray(distinct)[evenly_spaced(len(distinct), bones + 1)]
         at, joints = along[picks], points[picks]
     else:
         at = np.linspace(0.0, along[-1], bones + 1)
@@ -103,8 +106,6 @@ class _Fitter:
 
     def torso(self):
         lay, J = self.layout, self.joints
-        if not lay.neck:
-            raise InputError("a Rigify rig needs neck bones between the chest and the head")
         self.chain(TORSO, J[[lay.hips, *lay.spine, lay.neck[0]]], [lay.hips, *lay.spine])
         self.chain(NECK, J[[*lay.neck, lay.head]], lay.neck)
         head = J[lay.head]
@@ -130,7 +131,7 @@ class _Fitter:
         self.limb_part("forearm" + s, arm.lower, elbow, wrist, segments)
         knuckles = [J[chain[-3] if len(chain) >= 3 else chain[0]]
                     for name, chain in arm.fingers.items() if name in PALMS]
-        children = [j for j, p in enumerate(self.layout.parents) if p == arm.hand]
+        children = self.layout.children[arm.hand]
         end = np.mean(knuckles, axis=0) if knuckles else J[children[0]] if children else \
             wrist + 0.4 * (wrist - elbow)
         self.bones["hand" + s] = (wrist, end)
@@ -156,7 +157,7 @@ class _Fitter:
         self.limb_part("shin" + s, leg.lower, knee, ankle, segments)
         for j in leg.hip:
             self.follows[j] = def_name(TORSO[0])
-        children = [j for j, p in enumerate(self.layout.parents) if p == leg.foot]
+        children = list(self.layout.children[leg.foot])
         ball = J[leg.toes[0]] if leg.toes else J[children].mean(axis=0) if children else \
             ankle + np.array([0.0, -0.1, -0.05])
         toe, heel, width, floor = self.foot_ends(ankle, ball)
@@ -201,6 +202,14 @@ def _lengthened(head, tail):
     return head, head + np.array([0.0, 0.0, MIN_LENGTH])
 
 
+def check_fits(layout: SkeletonLayout, source: str = "the skeleton") -> None:
+    """Raise InputError naming `source` when Rigify's meta-rig cannot be fitted to `layout`:
+    its neck needs at least one bone between the chest and the head."""
+    if not layout.neck:
+        raise InputError(f"{source}: a Rigify rig needs neck bones between the chest and "
+                         "the head")
+
+
 def fit_metarig(layout: SkeletonLayout, rest_joints, verts=None,
                 source: str = "the skeleton") -> MetarigFit:
     """Rigify's human meta-rig on a skeleton (module docstring).
@@ -210,15 +219,13 @@ def fit_metarig(layout: SkeletonLayout, rest_joints, verts=None,
         verts: (V, 3) the rest body in the same space, or None (guessed ends).
         source: what to name in errors.
     Raises:
-        InputError naming `source` when the skeleton has no neck bone.
+        InputError naming `source` when the skeleton has no neck bone (`check_fits`).
     """
     joints = np.asarray(rest_joints, dtype=np.float64).reshape(-1, 3)
     verts = None if verts is None else np.asarray(verts, dtype=np.float64).reshape(-1, 3)
+    check_fits(layout, source)
     fitter = _Fitter(layout, joints, verts)
-    try:
-        fitter.torso()
-    except InputError as exc:
-        raise InputError(f"{source}: {exc}") from None
+    fitter.torso()
     for side in SIDES:
         fitter.arm(side)
         fitter.leg(side)

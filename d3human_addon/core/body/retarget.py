@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..naming import unique_name
 
 # BVH joint names (CMU / Mixamo style; a "mixamorig:" prefix is ignored) -> anny bones.
 ANNY_BONE_MAP = {
@@ -324,11 +325,7 @@ def bvh_joint_names(path: str) -> list[str]:
         if keyword == "motion":
             break
         if keyword in ("root", "joint") and len(words) > 1:
-            name, base, k = "_".join(words[1:]), "_".join(words[1:]), 0
-            while name in names:
-                k += 1
-                name = f"{base}.{k:03d}"
-            names.append(name)
+            names.append(unique_name("_".join(words[1:]), names))
     if not names:
         raise InputError(f"{path}: its HIERARCHY has no ROOT joint")
     return names

@@ -19,15 +19,17 @@ farthest from every other tip; index, middle, ring and pinky follow it side by s
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..errors import InputError
+from ..geometry.polyline import arc_lengths
 
 SIDES = ("Left", "Right")
 FINGER_NAMES = ("Thumb", "Index", "Middle", "Ring", "Pinky")
-BONE_GROUPS = ("Body", "Fingers", "Face")  # `SkeletonLayout.bone_groups` values
+# `SkeletonLayout.bone_groups` values: the body, below a hand, below the head.
+BONE_GROUPS = ("Body", "Fingers", "Face")
 
 
 @dataclass(frozen=True)
@@ -69,6 +71,8 @@ class SkeletonLayout:
     (the root for anny and SMPL).  spine: the up-chain bones after the hips up to the chest
     (where the arms leave), inclusive.  neck: those between the chest and the head.
     arms, legs: SIDES entry -> `Arm` / `Leg`.
+    children: each bone's children, in bone order.  subtrees: each bone followed by every
+    bone below it, parents before children.
     """
 
     parents: tuple[int, ...]
@@ -79,26 +83,23 @@ class SkeletonLayout:
     head: int
     arms: dict[str, Arm]
     legs: dict[str, Leg]
+    children: tuple[tuple[int, ...], ...] = field(repr=False)
+    subtrees: tuple[tuple[int, ...], ...] = field(repr=False)
 
     def descendants(self, bone: int) -> list[int]:
         """Every bone below `bone` (not itself), parents before children."""
-        children = _children(self.parents)
-        out, stack = [], list(reversed(children[bone]))
-        while stack:
-            j = stack.pop()
-            out.append(j)
-            stack.extend(reversed(children[j]))
-        return out
+        return list(self.subtrees[bone][1:])
 
     def bone_groups(self) -> list[str]:
-        """BONE_GROUPS entry of each bone: "Fingers" below a hand, "Face" below the head,
-        "Body" for the rest."""
-        groups = ["Body"] * len(self.parents)
+        """BONE_GROUPS entry of each bone: fingers below a hand, the face below the head,
+        the body for the rest."""
+        body, fingers, face = BONE_GROUPS
+        groups = [body] * len(self.parents)
         for arm in self.arms.values():
             for j in self.descendants(arm.hand):
-                groups[j] = "Fingers"
+                groups[j] = fingers
         for j in self.descendants(self.head):
-            groups[j] = "Face"
+            groups[j] = face
         return groups
 
 
@@ -174,8 +175,7 @@ def _longest_chain(children, subtrees, start) -> list[int]:
 
 def _nearest_middle(joints, chain, first, last) -> int:
     """The index in (first, last) of the chain joint nearest the middle of the path."""
-    points = joints[chain[first:last + 1]]
-    along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    along = arc_lengths(joints[chain[first:last + 1]])
     return first + 1 + int(np.argmin(np.abs(along[1:-1] - along[-1] / 2)))
 
 
@@ -326,4 +326,5 @@ def skeleton_layout(bone_names: list[str], parents, rest_joints,
     return SkeletonLayout(parents, tuple(up), up[hips_at], tuple(up[hips_at + 1:chest_at + 1]),
                           tuple(up[chest_at + 1:-1]), up[-1],
                           {side: parts["arm", side] for side in SIDES},
-                          {side: parts["leg", side] for side in SIDES})
+                          {side: parts["leg", side] for side in SIDES},
+                          tuple(map(tuple, children)), tuple(map(tuple, subtrees)))

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from ..errors import InputError
+from ..geometry.mesh_graph import edge_laplacian, uniform_laplacian
 from ..geometry.proximity import TriangleProximity
 
 
@@ -33,29 +34,17 @@ def _as_numpy(x, name: str, shape_tail: tuple, dtype=np.float64) -> np.ndarray:
     return x.astype(dtype, copy=False)
 
 
-def _edges(n: int, faces: np.ndarray | None, verts: np.ndarray, knn: int) -> np.ndarray:
-    """Undirected unique edges (E, 2) of the faces, or of a symmetric k-NN graph."""
+def _laplacian(n: int, faces: np.ndarray | None, verts: np.ndarray, knn: int):
+    """(n, n) uniform graph Laplacian of the faces' edges, or of a symmetric k-NN graph
+    without faces."""
     if faces is not None and len(faces):
-        e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    else:
-        from scipy.spatial import cKDTree
+        return uniform_laplacian(faces, n)
+    from scipy.spatial import cKDTree
 
-        k = min(knn + 1, n)
-        _, idx = cKDTree(verts).query(verts, k)
-        e = np.stack([np.repeat(np.arange(n), k - 1), idx[:, 1:].reshape(-1)], 1)
-    e = np.sort(e, axis=1).astype(np.int64)
-    e = e[e[:, 0] != e[:, 1]]
-    key = np.unique(e[:, 0] * n + e[:, 1])
-    return np.stack([key // n, key % n], 1)
-
-
-def laplacian(n: int, edges: np.ndarray):
-    """Uniform graph Laplacian (n, n) scipy CSC: degree on the diagonal, -1 per edge."""
-    import scipy.sparse as sp
-
-    i, j = edges[:, 0], edges[:, 1]
-    adj = sp.coo_matrix((np.ones(len(i) * 2), (np.r_[i, j], np.r_[j, i])), shape=(n, n)).tocsr()
-    return (sp.diags(np.asarray(adj.sum(1)).ravel()) - adj).tocsc()
+    k = min(knn + 1, n)
+    _, idx = cKDTree(verts).query(verts, k)
+    return edge_laplacian(np.stack([np.repeat(np.arange(n), k - 1), idx[:, 1:].reshape(-1)],
+                                   1), n)
 
 
 def _smooth(w0, distance, lap, falloff, trust, smoothing, floor):
@@ -129,7 +118,7 @@ def transfer_skin_weights(target_verts, target_faces, body_verts, body_faces, bo
 
     w = w0
     if smoothing > 0 and n > 1:
-        w = _smooth(w0, near.distance, laplacian(n, _edges(n, tf, tv, knn)), falloff, trust,
+        w = _smooth(w0, near.distance, _laplacian(n, tf, tv, knn), falloff, trust,
                     smoothing, floor)
     if top_k is not None and top_k < n_bones:
         drop = np.argpartition(-w, top_k, axis=1)[:, top_k:]

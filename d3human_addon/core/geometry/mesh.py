@@ -13,6 +13,7 @@ import scipy.sparse.csgraph
 import torch
 
 from ..errors import InputError
+from .mesh_graph import unique_edges
 
 
 def faces_to_numpy(faces) -> np.ndarray:
@@ -45,9 +46,9 @@ def _edge_keys(faces: np.ndarray) -> np.ndarray:
 
 
 def edge_face_counts(faces) -> np.ndarray:
-    """(E,) int64 number of faces using each distinct undirected edge (order unspecified)."""
-    faces = faces_to_numpy(faces)
-    return np.unique(_edge_keys(faces).reshape(-1), return_counts=True)[1]
+    """(E,) int64 number of faces using each distinct undirected edge (in the order of
+    `mesh_graph.unique_edges`)."""
+    return unique_edges(faces_to_numpy(faces))[1]
 
 
 def face_adjacency(faces) -> np.ndarray:

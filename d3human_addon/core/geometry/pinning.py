@@ -24,6 +24,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components, dijkstra
 
 from ..errors import InputError
+from .mesh_graph import unique_edges
 from .normals import vertex_normals
 from .proximity import MeshProximity
 
@@ -45,18 +46,6 @@ def _check(name: str, verts, faces) -> tuple[np.ndarray, np.ndarray]:
     if faces.min() < 0 or faces.max() >= len(verts):
         raise InputError(f"{name} faces index vertices outside [0, {len(verts)})")
     return verts, faces.astype(np.int64)
-
-
-def unique_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Undirected edges of a triangle mesh and how many faces use each.
-
-    Args:
-        faces: (F, 3) int.
-    Returns:
-        edges: (E, 2) int64, sorted rows (a < b); face_count: (E,) int64.
-    """
-    edges = np.sort(np.asarray(faces, np.int64)[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-    return np.unique(edges, axis=0, return_counts=True)
 
 
 def boundary_loops(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

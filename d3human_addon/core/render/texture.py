@@ -23,6 +23,8 @@ import numpy as np
 import torch
 
 from ..body.lbs import linear_blend_skinning
+from ..geometry.mesh_graph import harmonic_fill
+from ..spacing import evenly_spaced
 from .camera import Camera
 from .rasterizer import get_rasterizer
 from .shading import rasterize_mesh, vertex_normals
@@ -172,50 +174,6 @@ def _corner_blend(corners: np.ndarray, bary: np.ndarray, count: int):
     return csr_matrix((bary.ravel(), (rows, corners.ravel())), shape=(len(corners), count))
 
 
-def _mesh_laplacian(faces: np.ndarray, count: int):
-    """(V, V) sparse graph Laplacian (degree minus adjacency) of the mesh's edges."""
-    from scipy.sparse import coo_matrix, diags
-
-    pairs = np.asarray(faces, np.int64)[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-    rows, cols = np.concatenate([pairs[:, 0], pairs[:, 1]]), \
-        np.concatenate([pairs[:, 1], pairs[:, 0]])
-    adjacency = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(count, count)).tocsr()
-    adjacency.data[:] = 1.0  # an edge shared by two faces counts once
-    adjacency.setdiag(0)
-    adjacency.eliminate_zeros()
-    return diags(np.asarray(adjacency.sum(axis=1)).ravel()) - adjacency
-
-
-def harmonic_fill(values: np.ndarray, known: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Per-vertex values with the unknown ones solved for as a harmonic function on the
-    mesh's edge graph (each the mean of its neighbours) that keeps the known ones.
-
-    Args:
-        values: (V, C) float, read only where `known` (V,) bool is true.
-        faces: (F, 3) int triangles over the V vertices.
-    Returns:
-        (V, C) float64. A connected part with no known vertex gets the mean known value
-        (all zeros when nothing is known).
-    """
-    from scipy.sparse import identity
-    from scipy.sparse.linalg import spsolve
-
-    values = np.asarray(values, np.float64).reshape(len(known), -1)
-    out = values.copy()
-    if known.all() or not known.any():
-        return out if known.all() else np.zeros_like(out)
-    unknown = ~known
-    laplacian = _mesh_laplacian(faces, len(known)).tocsr()
-    # A small pull to the mean keeps parts with no known vertex solvable (they get the
-    # mean) and moves the others by a negligible amount.
-    eps, mean = 1e-8, values[known].mean(axis=0)
-    system = laplacian[unknown][:, unknown] + eps * identity(int(unknown.sum()))
-    rhs = eps * mean - laplacian[unknown][:, known] @ values[known]
-    solved = spsolve(system.tocsc(), rhs)
-    out[unknown] = np.asarray(solved).reshape(-1, values.shape[1])
-    return out
-
-
 def _fill_unseen_texels(color: np.ndarray, seen: np.ndarray, blend,
                         faces: np.ndarray) -> np.ndarray:
     """(T, 3) texel colours with the unseen texels given the blend of their face's corner
@@ -346,7 +304,7 @@ def _depth_image(camera: Camera, verts: np.ndarray, faces: np.ndarray) -> np.nda
 
 def frame_picks(frames: int, max_frames: int = 12) -> np.ndarray:
     """The frames `bake_result_textures` reads: evenly spaced, at most `max_frames`."""
-    return np.unique(np.linspace(0, frames - 1, min(max_frames, frames)).round().astype(int))
+    return evenly_spaced(frames, max_frames)
 
 
 def bake_steps(frames: int, max_frames: int = 12, parts: tuple[str, ...] = PARTS) -> int:

@@ -10,21 +10,13 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-
-def adjacency(faces: np.ndarray, count: int) -> sp.csr_matrix:
-    """Symmetric 0/1 vertex adjacency (V, V) of a triangle mesh."""
-    rows = faces[:, [0, 1, 2, 1, 2, 0]].ravel()
-    cols = faces[:, [1, 2, 0, 0, 1, 2]].ravel()
-    matrix = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(count, count)).tocsr()
-    matrix.data[:] = 1.0
-    return matrix
+from ..geometry.mesh_graph import unique_edges, vertex_adjacency
 
 
 def boundary_edges(faces: np.ndarray) -> np.ndarray:
     """Edges used by exactly one face: (B, 2) int64, sorted vertex pairs."""
-    edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-    unique, counts = np.unique(edges, axis=0, return_counts=True)
-    return unique[counts == 1]
+    edges, counts = unique_edges(faces)
+    return edges[counts == 1]
 
 
 def smoothing_operator(faces: np.ndarray, count: int) -> sp.csr_matrix:
@@ -33,7 +25,7 @@ def smoothing_operator(faces: np.ndarray, count: int) -> sp.csr_matrix:
     A boundary vertex averages only its two boundary neighbours, so smoothing relaxes a hem
     along itself instead of pulling the whole hem in towards the interior.
     """
-    adj = adjacency(faces, count).tolil()
+    adj = vertex_adjacency(faces, count).tolil()
     rim = boundary_edges(faces)
     if len(rim):
         on_rim = np.unique(rim)
@@ -129,7 +121,7 @@ def compact(verts: np.ndarray, faces: np.ndarray, attributes: dict | None = None
 
 def face_components(faces: np.ndarray, count: int) -> np.ndarray:
     """Connected-component label per face (connectivity through shared vertices): (F,)."""
-    _, labels = connected_components(adjacency(faces, count), directed=False)
+    _, labels = connected_components(vertex_adjacency(faces, count), directed=False)
     return labels[faces[:, 0]]
 
 

@@ -99,6 +99,20 @@ def test_smplx_fingers_jaw_and_eyes():
     assert sum(g == "Fingers" for g in groups.values()) == 30
 
 
+def test_children_and_descendants_follow_the_parents():
+    names, parents, joints = smpl_skeleton("smplx")
+    lay = skeleton_layout(names, parents, joints)
+    assert lay.children == tuple(tuple(j for j, p in enumerate(parents) if p == k)
+                                 for k in range(len(names)))
+    wrist = names.index("left_wrist")
+    assert named(names, lay.descendants(wrist)[:4]) == [
+        "left_index1", "left_index2", "left_index3", "left_middle1"]
+    for bone in range(len(names)):  # parents before children, each below `bone`
+        below = lay.descendants(bone)
+        assert lay.subtrees[bone] == (bone, *below) and len(set(below)) == len(below)
+        assert all(parents[j] in (bone, *below[:k]) for k, j in enumerate(below))
+
+
 def test_a_skeleton_without_arms_is_named_with_its_source():
     names = ["root", "spine", "head", "thigh.L", "shin.L", "thigh.R", "shin.R"]
     parents = [-1, 0, 1, 0, 3, 0, 5]

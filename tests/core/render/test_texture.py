@@ -17,7 +17,7 @@ from d3human_addon.core.io.cameras import camera_json
 from d3human_addon.core.render.camera import Camera
 from d3human_addon.core.render.shading import rasterize_mesh, render_albedo
 from d3human_addon.core.render.texture import (bake_result_textures, bake_steps, bake_texture,
-                                               harmonic_fill, label_pixels, unwrap)
+                                               frame_picks, label_pixels, unwrap)
 
 
 def look_at(eye):
@@ -177,20 +177,9 @@ def test_label_pixels_keep_away_from_label_edges():
     assert np.array_equal(label_pixels(masks, L.LABEL_BODY, margin=0), masks == 1)
 
 
-def test_harmonic_fill_interpolates_along_a_path_and_keeps_known_values():
-    # A strip of triangles: vertices 0..5 along x (two rows); the ends are known.
-    faces = np.array([[0, 1, 3], [1, 4, 3], [1, 2, 4], [2, 5, 4]])
-    values = np.array([[0.0], [7], [9], [0], [7], [9]])
-    known = np.array([True, False, True, True, False, True])
-    got = harmonic_fill(values, known, faces)
-    assert np.allclose(got[known], values[known])
-    # Each unknown value is the mean of its neighbours: x1 = (0 + 0 + 9 + x4) / 4 and
-    # x4 = (0 + 9 + 9 + x1) / 4.
-    assert np.allclose(got[[1, 4], 0], [3.6, 5.4], atol=1e-4)
-    # A part with no known vertex takes the mean of the known values.
-    faces = np.concatenate([faces, [[6, 7, 8]]])
-    got = harmonic_fill(np.r_[values, [[1.0], [2], [3]]], np.r_[known, [False] * 3], faces)
-    assert np.allclose(got[6:, 0], 4.5, atol=1e-4)
+def test_frame_picks_spread_over_the_clip_with_both_ends():
+    assert frame_picks(100, 4).tolist() == [0, 33, 66, 99]
+    assert frame_picks(5).tolist() == [0, 1, 2, 3, 4] and frame_picks(0).tolist() == []
 
 
 def write_sequence(folder, s, with_masks=True):

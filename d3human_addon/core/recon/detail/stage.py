@@ -26,10 +26,11 @@ from ...body.motion import load_motion
 from ...errors import InputError
 from ...io.layout import LABEL_BODY, LABEL_CLOTH
 from ...io.result import load_result
+from ...spacing import evenly_spaced
 from ...tasks import Event
 from ..shared.optimized import OptimizedStage
 from ..shared.pose import MotionRefiner, write_motion
-from ..shared.reports import LossHistory, preview_frames, stage_timings, write_loss_curves
+from ..shared.reports import LossHistory, stage_timings, write_loss_curves
 from ..shared.targets import SequenceInput
 from ..template import losses as L
 from ..template.settings import template_settings_of
@@ -230,20 +231,21 @@ class DetailStage(OptimizedStage):
         total = sum(getattr(w, k) * v for k, v in terms.items())
         return self._take_step(total, terms, started)
 
-    def normal_feature_loss(self, frames: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
+    def normal_feature_loss(self, frames: torch.Tensor, normals: torch.Tensor,
+                            batch: dict) -> torch.Tensor:
         """The perceptual (or fallback) loss of rendered (B, H, W, 3) normals on the person
-        crop, with the targets' features cached per frame."""
+        crop, with the targets' features cached per frame; `batch` is
+        `targets.batch(frames)`, decoded once for all of the step's losses."""
         rows, cols = self.crop
-        t = self.targets
-        mask = (t.person_mask(frames) & t.normal_valid(frames))[:, rows, cols]
+        mask = ((batch["person"] > 0.5) & batch["normal_valid"])[:, rows, cols]
         targets = []
         for k, f in enumerate(frames.tolist()):
             feats = self.feature_cache.get(f)
             if feats is None:
                 feats = self.normal_loss.target_features(
-                    t.normals(frames[k:k + 1])[:, rows, cols], mask[k:k + 1])
+                    batch["normals"][k:k + 1, rows, cols], mask[k:k + 1])
                 size = sum(x.numel() * x.element_size() for x in feats)
-                if size * t.frames <= FEATURE_CACHE_BYTES:
+                if size * self.targets.frames <= FEATURE_CACHE_BYTES:
                     self.feature_cache[f] = feats
             targets.append(feats)
         stacked = [torch.cat(level) for level in zip(*targets)]
@@ -256,7 +258,7 @@ class DetailStage(OptimizedStage):
         terms = {}
         if self.normal_loss is not None:
             if w.perceptual > 0:
-                terms["perceptual"] = self.normal_feature_loss(frames, images["normals"])
+                terms["perceptual"] = self.normal_feature_loss(frames, images["normals"], t)
             if w.normal > 0:
                 valid = covered & t["normal_valid"] & (person > 0.5)
                 terms["normal"] = L.normal_loss(images["normals"], t["normals"], valid)
@@ -320,7 +322,7 @@ class DetailStage(OptimizedStage):
         if self.refining:
             write_motion(result_dir, self.body.name, self.refiner.motion_arrays(self.motion),
                          transforms.cpu())
-        picks = (preview_frames(self.settings.previews, self.targets.frames)
+        picks = (evenly_spaced(self.targets.frames, self.settings.previews).tolist()
                  if self.targets.has_normals else [])
         normal_maps = {i: normal_panels(self.scene, self.targets, albedo, i,
                                         (zeros[0][i], zeros[1][i], self.base_transforms[i]),

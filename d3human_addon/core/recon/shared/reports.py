@@ -107,13 +107,6 @@ def plot_series(series: dict[str, list[float]], title: str, log: bool = False,
     return canvas
 
 
-def preview_frames(count: int, frames: int) -> list[int]:
-    """Up to `count` evenly spaced frame indices out of `frames`."""
-    if count <= 0 or frames <= 0:
-        return []
-    return np.unique(np.linspace(0, frames - 1, min(count, frames)).round().astype(int)).tolist()
-
-
 def write_loss_curves(result_dir: Path, name: str, losses: LossHistory,
                       title: str) -> list[Path]:
     """previews/<name>.png of a stage's per-step losses, log scale, each to its own range (a

@@ -21,10 +21,7 @@ from ...io.pixels import resize_labels, resize_normals, resize_rgb
 from ...io.sequence import Sequence
 from ...render.camera import Camera
 
-
-# Compact storage: the decoded float forms of a long clip outgrow the memory (28 bytes per
-# pixel and frame); these hold 9 and decode only the frames a step or a pass asks for.
-NORMAL_SCALE = 127
+NORMAL_SCALE = 127  # `encode_normals`: int8 = round(127 n)
 
 
 def encode_person(cover: np.ndarray) -> np.ndarray:
@@ -43,16 +40,21 @@ def encode_normals(unit: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True, eq=False)
 class FrameTargets:
     """Every frame's supervision, (N, H, W, ...) on one device, OpenCV row order, held
-    compact and decoded per request: `batch`, `image`, `person`, `labels`, `normals`,
+    compact and decoded per request: the decoded float forms of a long clip outgrow the
+    memory (28 bytes per pixel and frame), so only the frames a step or a pass asks for
+    are decoded. `batch`, `image`, `person`, `person_mask`, `labels`, `normals`,
     `normal_valid` take `frames` ((B,) int64, or an int for one frame without the B axis)
     and return only those frames in the decoded forms:
 
         image: (B, H, W, 3) float32 RGB in [0, 1] (exactly k / 255).
         person: (B, H, W) float32 in [0, 1], area coverage of label > 0 (to 1/255).
+        person_mask: (B, H, W) bool, person > 0.5 (exactly), without decoding the coverage.
         labels: (B, H, W) int64, 0 background, 1 body, 2 clothing (nearest-resampled).
         normals: (B, H, W, 3) float32 unit camera-space normals (OpenCV axes), zero where
             invalid (to about 0.4 degrees), or None.
         normal_valid: (B, H, W) bool, or None.
+
+    `person_union()`: (H, W) bool, the pixels any frame's person covers at all.
 
     Attributes:
         image_rgb8: (N, H, W, 3) uint8 RGB.
@@ -86,12 +88,6 @@ class FrameTargets:
     def has_normals(self) -> bool:
         return self.normals_i8 is not None
 
-    @property
-    def nbytes(self) -> int:
-        """Bytes the frames' tensors hold."""
-        stored = (self.image_rgb8, self.person_u8, self.labels_u8, self.normals_i8, self.valid)
-        return sum(x.numel() * x.element_size() for x in stored if x is not None)
-
     def image(self, frames) -> torch.Tensor:
         return self.image_rgb8[frames].float() / 255.0
 
@@ -120,7 +116,8 @@ class FrameTargets:
         return None if self.valid is None else self.valid[frames]
 
     def batch(self, frames: torch.Tensor) -> dict:
-        """The targets of `frames` ((B,) int64) as a dict of the decoded forms above."""
+        """The targets of `frames` ((B,) int64) as a dict of their decoded image, person,
+        labels, normals and normal_valid (above)."""
         return {"image": self.image(frames), "person": self.person(frames),
                 "labels": self.labels(frames), "normals": self.normals(frames),
                 "normal_valid": self.normal_valid(frames)}

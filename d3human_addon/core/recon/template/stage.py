@@ -22,10 +22,11 @@ from ...errors import OptimizationError
 from ...geometry.sdf import MeshSDF
 from ...geometry.tetgrid import TetGrid, build_band_grid
 from ...render.shading import rasterize_mesh, vertex_normals
+from ...spacing import evenly_spaced
 from ...tasks import Event
 from ..shared.optimized import OptimizedStage
 from ..shared.pose import MotionRefiner, write_motion
-from ..shared.reports import LossHistory, preview_frames, stage_timings, write_loss_curves
+from ..shared.reports import LossHistory, stage_timings, write_loss_curves
 from ..shared.targets import SequenceInput
 from . import losses as L
 from .extract import FittedBody, extract_templates
@@ -40,11 +41,6 @@ LOSS_NAMES = ("total", "mask", "rgb", "normal", "hmsdf", "eikonal", "hole_openin
 # Share of projected body-model vertices that must land on the person masks (all frames).
 MIN_MASK_AGREEMENT = 0.5
 MASK_CHECK_FRAMES = 32  # evenly spaced frames checked
-
-
-def evenly_spaced(frames: int, count: int) -> torch.Tensor:
-    """(k,) int64: at most `count` frame indices spread evenly over [0, frames)."""
-    return torch.linspace(0, frames - 1, min(frames, count)).round().long().unique()
 
 
 class TemplateStage(OptimizedStage):
@@ -171,8 +167,7 @@ class TemplateStage(OptimizedStage):
         if not near.any():
             return keep
         n = self.targets.frames
-        frames = evenly_spaced(n, g.hull_frames)
-        frames = frames.to(self.device)
+        frames = torch.from_numpy(evenly_spaced(n, g.hull_frames)).to(self.device)
         nearest = torch.from_numpy(nearest[near])
         inside = dilate_masks(self.targets.person(frames).cpu(),
                               g.hull_dilate if dilate is None else dilate)
@@ -197,7 +192,7 @@ class TemplateStage(OptimizedStage):
     def _check_masks_and_camera(self) -> None:
         """Refuse to start when the input body does not project onto the person masks."""
         n = self.targets.frames
-        frames = evenly_spaced(n, MASK_CHECK_FRAMES)
+        frames = torch.from_numpy(evenly_spaced(n, MASK_CHECK_FRAMES))
         transforms = self.refiner.bone_transforms(frames)
         canon, _ = self.body.canonical(self.refiner.shape())
         posed = self.body.skin(canon, self.body.skinning_weights(), transforms)
@@ -321,7 +316,7 @@ class TemplateStage(OptimizedStage):
         transforms = self.refiner.all_bone_transforms().cpu()
         write_motion(result_dir, self.body.name, self.refiner.motion_arrays(self.motion),
                      transforms)
-        picks = preview_frames(self.settings.extract.previews, self.targets.frames)
+        picks = evenly_spaced(self.targets.frames, self.settings.extract.previews).tolist()
         posed = write_frames(result_dir, templates, transforms, keep=set(picks))
         previews = write_overlays(
             result_dir, templates, posed,
