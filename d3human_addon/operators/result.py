@@ -168,15 +168,14 @@ class D3HUMAN_OT_prepare_cloth(_NeedsReconstruction):
                                          "garment", default=True)
 
     def run(self, context):
-        from ..scene.build import GARMENT_KIND
-        from ..scene.cloth import prepare_cloth, preview_pins, read_pin_weights
+        from ..scene.cloth import garment_kind_of, prepare_cloth, preview_pins, read_pin_weights
 
         parts = active_reconstruction(context)
         if context.object is not None and context.object.mode == 'EDIT':
             bpy.ops.object.mode_set(mode='OBJECT')  # edit-mode data would undo the pins
         shares = []
         for garment in parts["garments"]:
-            kind = garment.get(GARMENT_KIND, "shirt") if self.preset == "AUTO" else self.preset
+            kind = garment_kind_of(garment) if self.preset == "AUTO" else self.preset
             prepare_cloth(garment, parts["body"], preset=kind, tight=self.tight,
                           pin_width=self.pin_width)
             shares.append(f"{garment.name} ({kind}) "

@@ -88,12 +88,24 @@ def apply_preset(settings, preset) -> None:
     settings.bending_stiffness = preset.bending
 
 
-def prepare_cloth(garment, body, preset: str = "shirt", tight: float = DEFAULT_HUG,
+# What a garment the build did not name (a swapped one) is simulated as.
+FALLBACK_KIND = "shirt"
+
+
+def garment_kind_of(garment) -> str:
+    """The kind Build Scene named `garment` (`scene.build.GARMENT_KIND`), else FALLBACK_KIND."""
+    from .build import GARMENT_KIND
+
+    return garment.get(GARMENT_KIND, FALLBACK_KIND)
+
+
+def prepare_cloth(garment, body, preset: str | None = None, tight: float = DEFAULT_HUG,
                   pin_width: float = DEFAULT_PIN_WIDTH, frame_start: int | None = None,
                   frame_end: int | None = None):
     """Add Collision to `body` and Cloth (with a pin group) to `garment`; returns the cloth
-    modifier. `preset` is a key of `core.garment_kinds.GARMENT_KINDS`. Both objects must
-    already carry their Armature modifiers.
+    modifier. `preset` is a key of `core.garment_kinds.GARMENT_KINDS`; None: the kind the
+    build named the garment (`garment_kind_of`). Both objects must already carry their
+    Armature modifiers.
 
     Each connected piece of the garment is pinned where it is held: vertices within
     `tight` metres of the body surface and within `pin_width` metres of the piece's top
@@ -105,7 +117,7 @@ def prepare_cloth(garment, body, preset: str = "shirt", tight: float = DEFAULT_H
     from ..core.geometry.pinning import pin_weights
 
     scene = bpy.context.scene
-    settings_preset = garment_kind(preset).cloth
+    settings_preset = garment_kind(preset or garment_kind_of(garment)).cloth
     weights = pin_weights(*_world_mesh(garment), *_world_mesh(body), hug=tight,
                           width=pin_width)
     write_pin_group(garment, weights)
