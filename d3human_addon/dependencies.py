@@ -44,8 +44,10 @@ REQUIREMENTS = [
     "anny==0.6.2",
     "scipy>=1.11,<1.15",
     "tqdm>=4.66",
+    "fast-simplification==0.2.0",
 ]
-REQUIRED_MODULES = ["torch", "trimesh", "xatlas", "cv2", "anny", "scipy"]
+REQUIRED_MODULES = ["torch", "trimesh", "xatlas", "cv2", "anny", "scipy",
+                    "fast_simplification"]
 # Installed after them with --no-deps: MediaPipe's declared dependencies would pull jax, a
 # second OpenCV and numpy 2 (Blender needs numpy<2). Same pins as requirements-nodeps.txt.
 NO_DEPS_REQUIREMENTS = [
@@ -61,8 +63,9 @@ NO_DEPS_REQUIREMENTS = [
 # Whatever Blender bundles is pinned to Blender's own version instead.
 TESTED_VERSIONS = {
     "anny": "0.6.2", "certifi": "2026.10.19.post1", "charset-normalizer": "3.5.3",
-    "filelock": "4.6.1", "fsspec": "2026.9.0", "idna": "3.22", "jinja2": "3.1.6",
-    "markupsafe": "3.0.4", "mpmath": "1.3.0", "networkx": "3.6.1", "numpy": "1.26.4",
+    "fast-simplification": "0.2.0", "filelock": "4.6.1", "fsspec": "2026.9.0",
+    "idna": "3.22", "jinja2": "3.1.6", "markupsafe": "3.0.4", "mpmath": "1.3.0",
+    "networkx": "3.6.1", "numpy": "1.26.4",
     "nvidia-cublas-cu12": "12.8.4.1", "nvidia-cuda-cupti-cu12": "12.8.90",
     "nvidia-cuda-nvrtc-cu12": "12.8.93", "nvidia-cuda-runtime-cu12": "12.8.90",
     "nvidia-cudnn-cu12": "9.10.2.21", "nvidia-cufft-cu12": "11.3.3.83",

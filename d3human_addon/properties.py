@@ -69,6 +69,10 @@ class D3HumanSceneSettings(bpy.types.PropertyGroup):
         "frames when the scene is built (None keeps flat colours)",
         items=[("0", "None", ""), ("256", "256", ""), ("512", "512", ""),
                ("1024", "1024", ""), ("2048", "2048", "")], default="1024")
+    triangles: IntProperty(
+        name="Triangles", default=0, min=0, soft_max=100000,
+        description="Build Scene decimates the body and each garment to about this many "
+                    "triangles before baking the textures (game weight; 0 keeps them)")
     rig: EnumProperty(
         name="Rig", description="The armature Build Scene makes",
         items=[(kind.name.upper(), kind.label, kind.description) for kind in RIG_KINDS.values()],

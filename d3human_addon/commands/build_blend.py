@@ -22,6 +22,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         default="auto", help="the per-frame detail as shape keys (kept by "
                         "glTF and FBX) or a Mesh Cache reading a PC2 file; auto: shape keys "
                         "up to 300 frames")
+    parser.add_argument("--triangles", type=int, default=0,
+                        help="decimate the body and each garment to about N triangles "
+                        "before baking the textures (game weight; 0: keep them)")
     parser.add_argument("--rig", choices=tuple(RIG_KINDS), default=DEFAULT_RIG,
                         help="the armature: " + "; ".join(
                             f"{kind.name}: {kind.description}" for kind in RIG_KINDS.values()))
@@ -42,13 +45,16 @@ def run(args) -> int:
     out = Path(args.out).resolve()
     if out.suffix != ".blend":
         raise InputError(f"{out}: the output must end in .blend")
+    from ..core.geometry.decimate import check_triangles
+
+    check_triangles(args.triangles)
     result = load_result(args.result)
     bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
     # Textures and detail caches go beside the .blend (<out name>_d3human/<name>/), the
     # result folder is only read; saving makes their paths relative ('//').
     build_scene(result, name=args.name, texture_size=args.texture_size, blend_path=str(out),
                 shape_keys={"auto": None, "shape-keys": True, "mesh-cache": False}[args.detail],
-                rig=args.rig)
+                rig=args.rig, triangles=args.triangles)
     with atomic_path(out) as tmp:
         bpy.ops.wm.save_as_mainfile(filepath=str(tmp), check_existing=False, copy=True)
         backup = Path(str(tmp) + "1")  # Blender backs up the (empty) temp file it replaced

@@ -96,6 +96,7 @@ class D3HUMAN_OT_build_scene(HardenedOperator):
         import os
 
         from ..core.body.rig_names import read_rig_bones
+        from ..core.geometry.decimate import check_triangles
         from ..scene.build import cache_folder
         from ..scene.build_job import STAGE, BuildJob
         from ..scene.objects import unique_collection_name
@@ -104,13 +105,15 @@ class D3HUMAN_OT_build_scene(HardenedOperator):
         path = os.path.abspath(bpy.path.abspath(context.scene.d3human.result_dir))
         # A rig the skeleton cannot take fails now, not after the bake.
         rig = read_rig_bones(path, context.scene.d3human.rig.lower())
+        check_triangles(context.scene.d3human.triangles)
         name = unique_collection_name(os.path.basename(os.path.normpath(path))
                                       or "reconstruction")
         saved = bool(bpy.data.filepath)
         job = BuildJob(path, name, cache_folder(name, unsaved_base=unsaved_cache_base()),
                        int(context.scene.d3human.texture_size),
                        {'AUTO': None, 'SHAPE_KEYS': True, 'MESH_CACHE': False}[self.detail],
-                       unwrap_in_subprocesses=not bpy.app.background)
+                       unwrap_in_subprocesses=not bpy.app.background,
+                       triangles=context.scene.d3human.triangles)
         scene, finish_build = context.scene, type(self).finish_build
 
         def finish(settings, event):

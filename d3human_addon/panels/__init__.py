@@ -157,6 +157,7 @@ class D3HUMAN_PT_result(_ReconstructPanel, bpy.types.Panel):
         if preview is not None and preview.icon_id:
             layout.template_icon(icon_value=preview.icon_id, scale=8.0)
         layout.prop(settings, "texture_size")
+        layout.prop(settings, "triangles")
         layout.prop(settings, "rig")
         layout.operator("d3human.build_scene", icon='OUTLINER_OB_ARMATURE')
         if settings.job_stage == "build":

@@ -274,7 +274,7 @@ def _remove_built(collection) -> None:
 def build_scene(result, name: str = "reconstruction", cache_dir: str | None = None,
                 with_camera: bool = True, texture_size: int = 1024,
                 blend_path: str | None = None, shape_keys: bool | None = None,
-                rig: str = "body") -> BuiltScene:
+                rig: str = "body", triangles: int = 0) -> BuiltScene:
     """Objects for a `core.io.result.ResultFolder`, in a new collection (a rebuild makes
     `name.001` beside the first, leaving it as it was), all in the calling thread (the
     Build Scene operator runs the slow half as a `scene.build_job.BuildJob`).
@@ -289,6 +289,8 @@ def build_scene(result, name: str = "reconstruction", cache_dir: str | None = No
         shape_keys: the per-frame detail as shape keys rather than a Mesh Cache (see
             `scene.build_job`); None: shape keys up to SHAPE_KEY_MAX_FRAMES frames.
         rig: "body", "mixamo", "unreal" or "rigify" (`core.rig_kinds`, `scene.rig`).
+        triangles: decimate the body and each garment part to about that many triangles
+            before baking (`scene.build_job.prepare_build`); 0 keeps them.
     Frame k of the sequence is Blender frame k.
     """
     from ..core.body.rig_names import result_rig_bones
@@ -298,7 +300,8 @@ def build_scene(result, name: str = "reconstruction", cache_dir: str | None = No
     name = objects.unique_collection_name(name)
     if cache_dir is None:
         cache_dir = cache_folder(name, blend_path)
-    prepared = prepare_build(result, name, cache_dir, texture_size, shape_keys)
+    prepared = prepare_build(result, name, cache_dir, texture_size, shape_keys,
+                             triangles=triangles)
     return create_objects(prepared, with_camera, blend_path, rig=rig)
 
 

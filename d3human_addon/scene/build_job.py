@@ -119,8 +119,8 @@ def _meshes(result, name: str, body_texture, cloth_texture) -> list[PreparedMesh
 
 
 def prepare_build(result, name: str, cache_dir: str, texture_size: int = 1024,
-                  shape_keys: bool | None = None, step=None, unwrap_meshes=None
-                  ) -> PreparedBuild:
+                  shape_keys: bool | None = None, step=None, unwrap_meshes=None,
+                  triangles: int = 0) -> PreparedBuild:
     """Bake the textures of `result` (a `core.io.result.ResultFolder`) and write them, and
     the PC2 detail caches when the detail is not kept as shape keys, into `cache_dir`
     (made if missing); nothing is written anywhere else.
@@ -132,6 +132,9 @@ def prepare_build(result, name: str, cache_dir: str, texture_size: int = 1024,
             `use_shape_keys(result.frames)`.
         step: called `prepare_steps` times with what comes next; it may raise (cancel).
         unwrap_meshes: see `core.render.texture.bake_result_textures`.
+        triangles: > 0 decimates the body and each garment part to about that many
+            triangles first (`core.geometry.decimate.decimate_result`), so the textures
+            are baked onto the decimated meshes; 0 keeps them.
     A build that stops (error, cancel) removes the files it wrote and the folders it made
     for them.
     """
@@ -147,6 +150,10 @@ def prepare_build(result, name: str, cache_dir: str, texture_size: int = 1024,
     os.makedirs(cache_dir, exist_ok=True)
     written = []
     try:
+        if triangles:
+            from ..core.geometry.decimate import decimate_result
+
+            result = decimate_result(result, triangles)
         baked = bake_result_textures(result, texture_size, step=step,
                                      unwrap_meshes=unwrap_meshes) \
             if bakes_textures(result, texture_size) else {}
@@ -201,10 +208,12 @@ class BuildJob(BackgroundTask):
     thread_name = "d3human-build"
 
     def __init__(self, result_dir: str, name: str, cache_dir: str, texture_size: int = 1024,
-                 shape_keys: bool | None = None, unwrap_in_subprocesses: bool = True):
+                 shape_keys: bool | None = None, unwrap_in_subprocesses: bool = True,
+                 triangles: int = 0):
         super().__init__()
         self.result_dir, self.name, self.cache_dir = result_dir, name, cache_dir
         self.texture_size, self.shape_keys = texture_size, shape_keys
+        self.triangles = triangles
         self.unwrap_in_subprocesses = unwrap_in_subprocesses
         self.prepared: PreparedBuild | None = None
         self._done, self._total = 0, 0
@@ -232,7 +241,7 @@ class BuildJob(BackgroundTask):
         self._total = 1 + prepare_steps(result, self.texture_size)
         self.prepared = prepare_build(result, self.name, self.cache_dir, self.texture_size,
                                       self.shape_keys, step=self._step,
-                                      unwrap_meshes=self._unwrap)
+                                      unwrap_meshes=self._unwrap, triangles=self.triangles)
         self.emit(Event("progress", stage=STAGE, step=self._total, total=self._total,
                         message="making the objects"))
         self.emit(Event("done", stage=STAGE, path=self.result_dir))

@@ -48,28 +48,27 @@ class BakedTexture:
 
 
 def unwrap(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(F*3, 2) per-corner UVs of the mesh's faces (xatlas keeps face and corner order)."""
-    import xatlas
+    """(F*3, 2) float32 per-corner UVs in [0, 1] of the mesh's faces, face and corner order
+    kept (`core.geometry.uv_atlas.layout`: xatlas charts, small ones merged, packed)."""
+    from ..geometry.uv_atlas import layout
 
-    return _corner_uvs(*xatlas.parametrize(np.asarray(verts, np.float32),
-                                           np.asarray(faces, np.uint32)), faces)
-
-
-def _corner_uvs(vmapping, indices, uvs, faces) -> np.ndarray:
-    if not np.array_equal(vmapping[indices], faces):
-        raise RuntimeError("xatlas reordered the faces; per-corner UVs would be wrong")
-    return uvs[indices].reshape(-1, 2).astype(np.float32)
+    return layout(verts, faces)
 
 
 # What a child process runs for `unwrap_in_subprocesses`: the parent's import path first,
-# then xatlas on mesh.npz into uvs.npz, both in the folder named by argv[1].
+# then uv_atlas.py (argv[2], loaded by path: the package may not import in a bare Python)
+# on mesh.npz into uvs.npz, both in the folder named by argv[1].
 _UNWRAP_CHILD = """
 import sys
-sys.path[:0] = sys.argv[2:]
-import numpy as np, xatlas
+sys.path[:0] = sys.argv[3:]
+import importlib.util
+import numpy as np
+spec = importlib.util.spec_from_file_location("d3human_uv_atlas", sys.argv[2])
+uv_atlas = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(uv_atlas)
 with np.load(sys.argv[1] + "/mesh.npz") as mesh:
-    vmapping, indices, uvs = xatlas.parametrize(mesh["verts"], mesh["faces"])
-np.savez(sys.argv[1] + "/uvs.npz", vmapping=vmapping, indices=indices, uvs=uvs)
+    loop_uvs = uv_atlas.layout(mesh["verts"], mesh["faces"])
+np.savez(sys.argv[1] + "/uvs.npz", loop_uvs=loop_uvs)
 """
 
 
@@ -87,6 +86,7 @@ def unwrap_in_subprocesses(meshes: list[tuple[np.ndarray, np.ndarray]],
     import sys
     import tempfile
 
+    from ..geometry import uv_atlas
     from ..tasks import Cancelled
 
     with tempfile.TemporaryDirectory(prefix="d3human-unwrap-") as tmp:
@@ -94,12 +94,13 @@ def unwrap_in_subprocesses(meshes: list[tuple[np.ndarray, np.ndarray]],
         for k, (verts, faces) in enumerate(meshes):
             folder = os.path.join(tmp, str(k))
             os.mkdir(folder)
-            np.savez(os.path.join(folder, "mesh.npz"), verts=np.asarray(verts, np.float32),
-                     faces=np.asarray(faces, np.uint32))
+            np.savez(os.path.join(folder, "mesh.npz"), verts=np.asarray(verts, np.float64),
+                     faces=np.asarray(faces, np.int64))
             try:
                 with open(os.path.join(folder, "stderr.txt"), "wb") as err:
                     children.append(subprocess.Popen(
-                        [sys.executable, "-c", _UNWRAP_CHILD, folder, *sys.path],
+                        [sys.executable, "-c", _UNWRAP_CHILD, folder, uv_atlas.__file__,
+                         *sys.path],
                         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err))
             except OSError as exc:
                 _log.warning("cannot start a process to unwrap in (%s): unwrapping here", exc)
@@ -119,8 +120,7 @@ def unwrap_in_subprocesses(meshes: list[tuple[np.ndarray, np.ndarray]],
             folder = os.path.join(tmp, str(k))
             if child is not None and child.returncode == 0:
                 with np.load(os.path.join(folder, "uvs.npz")) as got:
-                    out.append(_corner_uvs(got["vmapping"], got["indices"], got["uvs"],
-                                           faces))
+                    out.append(got["loop_uvs"])
                 continue
             if child is not None:
                 with open(os.path.join(folder, "stderr.txt"), "rb") as err:
