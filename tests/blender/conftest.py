@@ -49,6 +49,30 @@ def clean_scene():
     yield bpy.context.scene
 
 
+@pytest.fixture
+def saved_blend(clean_scene, tmp_path):
+    """The open file saved as project/scene.blend; an unsaved empty one afterwards."""
+    blend = tmp_path / "project" / "scene.blend"
+    blend.parent.mkdir()
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend), check_existing=False)
+    yield blend
+    bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
+
+
+def make_detailed_gt_result(root, frames: int):
+    """`make_gt_result` with random per-frame body detail (3 mm), as stage 2 writes it."""
+    import numpy as np
+
+    from d3human_addon.core.io.atomic import save_npz
+    from d3human_addon.core.io.result import load_result
+
+    result = make_gt_result(root, frames)
+    offsets = np.random.default_rng(0).normal(scale=0.003,
+                                              size=(frames, len(result.body_verts), 3))
+    save_npz(result.path / "detail.npz", body_offsets=offsets.astype(np.float32))
+    return load_result(result.path)
+
+
 def make_gt_result(root, frames: int, phenotype: str | None = None):
     """A result folder holding the exact ground truth of a tiny synthetic sequence
     (templates, weights, motion, posed frames), as `core.io.result.ResultFolder`."""

@@ -5,23 +5,18 @@ import numpy as np
 import pytest
 
 from d3human_addon import cli
-from d3human_addon.core.io.atomic import save_npz
 from d3human_addon.core.io.ply import read_mesh
 from d3human_addon.core.io.result import load_result
 from d3human_addon.scene import objects
 from d3human_addon.scene.build import build_scene
-from tests.blender.conftest import make_gt_result
+from tests.blender.conftest import make_detailed_gt_result
 
 FRAMES = 3
 
 
 @pytest.fixture(scope="module")
 def gt_result(tmp_path_factory):
-    result = make_gt_result(tmp_path_factory.mktemp("build"), FRAMES)
-    rng = np.random.default_rng(0)
-    offsets = rng.normal(scale=0.003, size=(FRAMES, len(result.body_verts), 3))
-    save_npz(result.path / "detail.npz", body_offsets=offsets.astype(np.float32))
-    return load_result(result.path)
+    return make_detailed_gt_result(tmp_path_factory.mktemp("build"), FRAMES)
 
 
 def lbs(points, weights, T):

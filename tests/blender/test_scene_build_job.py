@@ -101,16 +101,6 @@ def drive(reconstruct, timeout=120.0, messages=None):
         time.sleep(0.02)
 
 
-@pytest.fixture
-def saved_blend(clean_scene, tmp_path):
-    """The open file saved as project/scene.blend; an unsaved empty one afterwards."""
-    blend = tmp_path / "project" / "scene.blend"
-    blend.parent.mkdir()
-    bpy.ops.wm.save_as_mainfile(filepath=str(blend), check_existing=False)
-    yield blend
-    bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
-
-
 def test_build_runs_in_the_background_and_caches_go_beside_the_blend(
         threaded, saved_blend, result_dir):
     blend = saved_blend

@@ -214,9 +214,9 @@ def test_preview_pins_is_headless_safe(clean_scene):
     assert (cloth.read_pin_weights(garment) > 0).sum() > (narrow > 0).sum()
 
 
-def test_operator_pins_every_garment_and_previews_headless(addon_module, clean_scene):
-    """The operator on a (hand-made) reconstruction: each garment gets its cloth and pin
-    group, the band width is the operator's, and the preview leaves background mode be."""
+def hand_made_reconstruction(garment_count: int) -> list:
+    """A one-bone rig, a body and `garment_count` skirts bound to it, marked with their roles
+    like a built reconstruction; returns the garments."""
     from d3human_addon.scene.build import ROLE
 
     collection = objects.ensure_collection("reconstruction")
@@ -224,13 +224,20 @@ def test_operator_pins_every_garment_and_previews_headless(addon_module, clean_s
                                   collection)
     body = objects.mesh_object("body", *body_mesh(), collection)
     garments = [objects.mesh_object(f"garment_{k}", *skirt_mesh(), collection)
-                for k in range(2)]
+                for k in range(garment_count)]
     rig[ROLE], body[ROLE] = "armature", "body"
     for obj in [body] + garments:
         objects.set_vertex_groups(obj, ["root"], np.ones((len(obj.data.vertices), 1)))
         armature.bind_to_armature(obj, rig)
     for obj in garments:
         obj[ROLE] = "garment"
+    return garments
+
+
+def test_operator_pins_every_garment_and_previews_headless(addon_module, clean_scene):
+    """The operator on a (hand-made) reconstruction: each garment gets its cloth and pin
+    group, the band width is the operator's, and the preview leaves background mode be."""
+    garments = hand_made_reconstruction(2)
     bpy.context.view_layer.objects.active = garments[1]
     shares = []
     for width in (0.03, 0.06):
@@ -246,20 +253,10 @@ def test_operator_pins_every_garment_and_previews_headless(addon_module, clean_s
 def test_operator_as_reconstructed_gives_each_piece_its_kind(addon_module, clean_scene):
     """'As Reconstructed' simulates each piece with the settings of the kind the build
     named; a garment the build did not name (a swapped one) gets the shirt's."""
-    from d3human_addon.scene.build import GARMENT_KIND, ROLE
+    from d3human_addon.scene.build import GARMENT_KIND
 
-    collection = objects.ensure_collection("reconstruction")
-    rig = armature.build_armature("rig", ["root"], np.array([-1]), np.zeros((1, 3)),
-                                  collection)
-    body = objects.mesh_object("body", *body_mesh(), collection)
-    garments = [objects.mesh_object(f"garment_{k}", *skirt_mesh(), collection)
-                for k in range(3)]
-    rig[ROLE], body[ROLE] = "armature", "body"
-    for obj in [body] + garments:
-        objects.set_vertex_groups(obj, ["root"], np.ones((len(obj.data.vertices), 1)))
-        armature.bind_to_armature(obj, rig)
+    garments = hand_made_reconstruction(3)
     for obj, kind in zip(garments, ("skirt", "trousers", None)):
-        obj[ROLE] = "garment"
         if kind:
             obj[GARMENT_KIND] = kind
     bpy.context.view_layer.objects.active = garments[0]

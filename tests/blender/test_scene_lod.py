@@ -8,11 +8,9 @@ import pytest
 
 from d3human_addon import cli
 from d3human_addon.core.geometry.decimate import decimate_result
-from d3human_addon.core.io.atomic import save_npz
-from d3human_addon.core.io.result import load_result
 from d3human_addon.scene import objects
 from d3human_addon.scene.build import build_scene
-from tests.blender.conftest import make_gt_result
+from tests.blender.conftest import make_detailed_gt_result
 
 FRAMES = 2
 TRIANGLES = 2000
@@ -20,11 +18,7 @@ TRIANGLES = 2000
 
 @pytest.fixture(scope="module")
 def gt_result(tmp_path_factory):
-    result = make_gt_result(tmp_path_factory.mktemp("lod"), FRAMES)
-    rng = np.random.default_rng(0)
-    offsets = rng.normal(scale=0.003, size=(FRAMES, len(result.body_verts), 3))
-    save_npz(result.path / "detail.npz", body_offsets=offsets.astype(np.float32))
-    return load_result(result.path)
+    return make_detailed_gt_result(tmp_path_factory.mktemp("lod"), FRAMES)
 
 
 def test_a_triangle_target_builds_decimated_textured_meshes(clean_scene, gt_result,

@@ -60,16 +60,6 @@ def test_swapped_garment_fits_body_b_at_rest_and_in_motion(addon_module, clean_s
         assert sdf.min() > -0.002, frame
 
 
-@pytest.fixture
-def saved_blend(clean_scene, tmp_path):
-    """The open file saved as project/scene.blend; an unsaved empty one afterwards."""
-    blend = tmp_path / "project" / "scene.blend"
-    blend.parent.mkdir()
-    bpy.ops.wm.save_as_mainfile(filepath=str(blend), check_existing=False)
-    yield blend
-    bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
-
-
 def test_swapped_garment_keeps_its_uvs_and_texture(addon_module, saved_blend, people):
     a, b = people
     build_b(b)
