@@ -76,8 +76,9 @@ def test_local_batch_listens_on_loopback_only(tmp_path, ray_temp_dir, monkeypatc
     assert code == 0
     assert not ray.is_initialized()
     commands = set(watcher.seen.values())
-    # The watcher saw Ray's own servers and its workers' (the check is not vacuous).
-    for part in ("gcs_server", "raylet", "ray::"):
+    # The watcher saw Ray's own servers (the check is not vacuous). Workers whose task fails
+    # at once can come and go between two polls, so they are checked when seen, not required.
+    for part in ("gcs_server", "raylet"):
         assert any(part in command for command in commands), (part, commands)
     exposed = {key: command for key, command in watcher.seen.items()
                if not _is_loopback(key[1])}
