@@ -143,7 +143,8 @@ def swapped_garment_texture(source, size: int, folder: str, name: str,
     or the source has no sequence or camera (`scene.build_job.bakes_textures`).
     """
     from ..core.render.texture import bake_result_textures
-    from .build_job import bakes_textures, write_png
+    from ..core.io.layout import write_rgb_png
+    from .build_job import bakes_textures
 
     if not bakes_textures(source, size):
         return None
@@ -152,7 +153,7 @@ def swapped_garment_texture(source, size: int, folder: str, name: str,
         folder = tempfile.mkdtemp(prefix="d3human-swap-")
     os.makedirs(folder, exist_ok=True)
     path = os.path.join(folder, f"{name}_albedo.png")
-    write_png(path, baked.image)
+    write_rgb_png(path, baked.image)
     return baked.loop_uvs, path
 
 

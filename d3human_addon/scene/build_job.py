@@ -138,6 +138,7 @@ def prepare_build(result, name: str, cache_dir: str, texture_size: int = 1024,
     A build that stops (error, cancel) removes the files it wrote and the folders it made
     for them.
     """
+    from ..core.io.layout import write_rgb_png
     from ..core.render.texture import bake_result_textures
 
     step = step or (lambda message: None)
@@ -161,7 +162,7 @@ def prepare_build(result, name: str, cache_dir: str, texture_size: int = 1024,
         prepared = PreparedBuild(result, name, cache_dir, shape_keys)
         for part, texture in baked.items():
             path = os.path.join(cache_dir, f"{name}_{part}_albedo.png")
-            write_png(path, texture.image)
+            write_rgb_png(path, texture.image)
             written.append(path)
             prepared.textures[part] = path
         prepared.meshes = _meshes(result, name, baked.get("body"), baked.get("cloth"))
@@ -188,16 +189,6 @@ def prepare_build(result, name: str, cache_dir: str, texture_size: int = 1024,
                 break
             os.rmdir(folder)
         raise
-
-
-def write_png(path: str, rgb: np.ndarray) -> None:
-    """`rgb` (H, W, 3) uint8, RGB order, as a PNG at `path` (written atomically)."""
-    import cv2
-
-    from ..core.io.atomic import write_bytes
-    from ..core.io.layout import encode_png
-
-    write_bytes(path, encode_png(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), path))
 
 
 class BuildJob(BackgroundTask):

@@ -255,3 +255,11 @@ def encode_png(image: np.ndarray, path_hint: str = "image") -> bytes:
 def write_png(path: Path, image: np.ndarray) -> None:
     """Write a PNG directly; callers write into a temporary folder that is renamed later."""
     Path(path).write_bytes(encode_png(image, str(path)))
+
+
+def write_rgb_png(path, rgb: np.ndarray) -> None:
+    """(H, W, 3) uint8 RGB as a PNG at `path`, written atomically (temp file, rename):
+    for single files such as textures and previews."""
+    from .atomic import write_bytes
+
+    write_bytes(path, encode_png(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), str(path)))

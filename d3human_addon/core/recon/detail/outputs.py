@@ -20,9 +20,10 @@ import numpy as np
 import torch
 
 from ...io.atomic import save_npz
+from ...io.layout import write_rgb_png
 from ...io.ply import write_ply
 from ...io.result import DETAIL_NPZ, FRAMES_DIR, frame_mesh_path, read_info, update_info
-from ..shared.reports import plot_series, write_png
+from ..shared.reports import plot_series
 from .scene import LayeredTemplates
 
 
@@ -71,11 +72,11 @@ def write_detail_previews(result_dir: Path, normal_maps: dict[int, np.ndarray],
     paths = []
     for i, panel in sorted(normal_maps.items()):
         path = result_dir / "previews" / f"detail_normals_{i:06d}.png"
-        write_png(path, panel)
+        write_rgb_png(path, panel)
         paths.append(path)
     if errors["template"]["normal_error_deg"]:
         path = result_dir / "previews" / "detail_errors.png"
-        write_png(path, plot_series(
+        write_rgb_png(path, plot_series(
             {"template normal error (deg)": errors["template"]["normal_error_deg"],
              "detail normal error (deg)": errors["detail"]["normal_error_deg"]},
             "per-frame normal error"))

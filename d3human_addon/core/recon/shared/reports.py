@@ -9,7 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ...io.atomic import write_bytes
+from ...io.layout import write_rgb_png
 
 COLORS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
           (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
@@ -51,13 +51,6 @@ def stage_timings(phases: dict[str, float], steps: int) -> dict:
     total_s, steps and s_per_step added."""
     return dict(phases, total_s=sum(phases.values()), steps=steps,
                 s_per_step=phases["optimize_s"] / max(steps, 1))
-
-
-def write_png(path: Path, rgb: np.ndarray) -> None:
-    """Write (H, W, 3) uint8 RGB as a PNG (atomically)."""
-    ok, data = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-    if ok:
-        write_bytes(path, data.tobytes())
 
 
 def overlay_labels(image: np.ndarray, cloth_mask: np.ndarray, body_mask: np.ndarray
@@ -115,6 +108,6 @@ def write_loss_curves(result_dir: Path, name: str, losses: LossHistory,
         return []
     data = np.asarray(losses.rows, np.float64)
     path = result_dir / "previews" / f"{name}.png"
-    write_png(path, plot_series({k: data[:, j].tolist() for j, k in enumerate(losses.names)},
+    write_rgb_png(path, plot_series({k: data[:, j].tolist() for j, k in enumerate(losses.names)},
                                 title, log=True))
     return [path]

@@ -19,12 +19,13 @@ import torch
 
 from ...body.lbs import linear_blend_skinning
 from ...io.atomic import save_npz
+from ...io.layout import write_rgb_png
 from ...io.ply import write_ply
 from ...io.result import FRAMES_DIR, frame_mesh_path, sequence_reference, update_info
 from ...render.camera import Camera
 from ...render.shading import rasterize_mesh, render_face_labels
 from ...version import __version__
-from ..shared.reports import overlay_labels, write_png
+from ..shared.reports import overlay_labels
 from .extract import Templates
 
 
@@ -109,7 +110,7 @@ def write_overlays(result_dir: Path, templates: Templates,
         panel = np.concatenate([image, overlay_labels(image, image_labels == 2,
                                                       image_labels == 1)], 1)
         path = result_dir / "previews" / f"overlay_{i:06d}.png"
-        write_png(path, panel)
+        write_rgb_png(path, panel)
         paths.append(path)
     return paths
 
