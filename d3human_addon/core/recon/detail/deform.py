@@ -4,7 +4,10 @@
 
 x is a canonical template vertex (metres), E a sinusoidal positional encoding of x, h_t a
 learned per-frame latent code, D an MLP whose last layer starts near zero, so step 0
-reproduces the stage-1 templates. Clothing and body have separate networks and separate
+reproduces the stage-1 templates. With `knot_spacing` > 0, h_t is a uniform cubic B-spline
+over time plus a slower per-frame part (as the motion residuals, shared/pose.py): a step
+that draws a few frames then moves the codes of the frames around them too, which is what
+keeps every frame of a long clip improving. Clothing and body have separate networks and separate
 codes (the authors' release shared one network by mistake; garments and skin move
 differently). Offsets are bounded by `max_offset` (tanh), so no step can throw a vertex away.
 """
@@ -15,6 +18,8 @@ import math
 
 import torch
 from torch import nn
+
+from ..shared.pose import FREE_SCALE, spline_basis
 
 # The network's raw output is in centimetres: with Adam, every weight moves by about the
 # learning rate per step, so a raw output in metres would jump by centimetres in the first
@@ -123,23 +128,38 @@ class DetailModel(nn.Module):
         seed: initialization seed.
         cloth_bound: optional (Vc,) float32 per-vertex offset bound of the clothing, metres
             (loose clothing gets room to swing; default max_offset everywhere).
+        knot_spacing: frames between the codes' spline knots; 0: a free code per frame.
     Attributes:
-        cloth_codes, body_codes: (N, C) float32 learnable frame codes.
+        cloth_codes, body_codes: (N, C) float32 learnable frame codes (with a spline: the
+            per-frame part, divided by FREE_SCALE).
+        cloth_code_knots, body_code_knots: (K, C) the spline's control codes, or None.
     """
 
     def __init__(self, cloth_verts: torch.Tensor, body_verts: torch.Tensor, frames: int,
                  frequencies: int, latent_dim: int, width: int, layers: int,
-                 max_offset: float, seed: int = 0, cloth_bound: torch.Tensor | None = None):
+                 max_offset: float, seed: int = 0, cloth_bound: torch.Tensor | None = None,
+                 knot_spacing: float = 0.0):
         super().__init__()
         gen = torch.Generator().manual_seed(int(seed))
         self.register_buffer("cloth_bound", None if cloth_bound is None
                              else cloth_bound.float().reshape(-1, 1), persistent=False)
         self.cloth = DeformationField(frequencies, latent_dim, width, layers, max_offset, gen)
         self.body = DeformationField(frequencies, latent_dim, width, layers, max_offset, gen)
-        self.cloth_codes = nn.Parameter(torch.randn(frames, latent_dim, generator=gen)
-                                        * LATENT_INIT_STD)
-        self.body_codes = nn.Parameter(torch.randn(frames, latent_dim, generator=gen)
-                                       * LATENT_INIT_STD)
+        self.register_buffer("code_basis", spline_basis(frames, knot_spacing)
+                             if knot_spacing > 0 else None, persistent=False)
+
+        def codes(count: int) -> nn.Parameter:
+            return nn.Parameter(torch.randn(count, latent_dim, generator=gen) * LATENT_INIT_STD)
+
+        if self.code_basis is None:
+            self.cloth_codes, self.body_codes = codes(frames), codes(frames)
+            self.cloth_code_knots = self.body_code_knots = None
+        else:
+            # The spline starts as random as free codes do; the per-frame parts at zero.
+            knots = self.code_basis.shape[1]
+            self.cloth_code_knots, self.body_code_knots = codes(knots), codes(knots)
+            self.cloth_codes = nn.Parameter(torch.zeros(frames, latent_dim))
+            self.body_codes = nn.Parameter(torch.zeros(frames, latent_dim))
         # One normalization for both templates, so the two fields see the same coordinates.
         centre, scale = normalize_points(torch.cat([cloth_verts, body_verts]).float())
         self.register_buffer("cloth_encoded", positional_encoding(
@@ -147,16 +167,28 @@ class DetailModel(nn.Module):
         self.register_buffer("body_encoded", positional_encoding(
             (body_verts.float() - centre) / scale, frequencies), persistent=False)
 
+    def code_parameters(self) -> list[nn.Parameter]:
+        """The tensors the frame codes are made of (for the optimiser)."""
+        knots = [] if self.code_basis is None else [self.cloth_code_knots, self.body_code_knots]
+        return [self.cloth_codes, self.body_codes, *knots]
+
+    def frame_codes(self, frames: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, C) cloth and body codes of `frames` ((B,) int64)."""
+        if self.code_basis is None:
+            return self.cloth_codes[frames], self.body_codes[frames]
+        weights = self.code_basis[frames]
+        return (weights @ self.cloth_code_knots + FREE_SCALE * self.cloth_codes[frames],
+                weights @ self.body_code_knots + FREE_SCALE * self.body_codes[frames])
+
     def offsets(self, frames: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Canonical offsets of both templates in `frames` ((B,) int64).
 
         Returns:
             cloth (B, Vc, 3), body (B, Vb, 3) float32 metres.
         """
-        frames = frames.to(self.cloth_codes.device)
-        return (self.cloth(self.cloth_encoded, self.cloth_codes[frames],
-                           bound=self.cloth_bound),
-                self.body(self.body_encoded, self.body_codes[frames]))
+        cloth_codes, body_codes = self.frame_codes(frames.to(self.cloth_codes.device))
+        return (self.cloth(self.cloth_encoded, cloth_codes, bound=self.cloth_bound),
+                self.body(self.body_encoded, body_codes))
 
     @torch.no_grad()
     def all_offsets(self, chunk: int = 4) -> tuple[torch.Tensor, torch.Tensor]:
@@ -168,7 +200,8 @@ class DetailModel(nn.Module):
         cloth, body = [], []
         for start in range(0, n, chunk):
             idx = torch.arange(start, min(start + chunk, n), device=self.cloth_codes.device)
-            cloth.append(self.cloth(self.cloth_encoded, self.cloth_codes[idx], cloth_base,
+            cloth_codes, body_codes = self.frame_codes(idx)
+            cloth.append(self.cloth(self.cloth_encoded, cloth_codes, cloth_base,
                                     self.cloth_bound))
-            body.append(self.body(self.body_encoded, self.body_codes[idx], body_base))
+            body.append(self.body(self.body_encoded, body_codes, body_base))
         return torch.cat(cloth), torch.cat(body)

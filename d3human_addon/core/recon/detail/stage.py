@@ -121,8 +121,8 @@ class DetailStage(OptimizedStage):
         n = s.network
         self.model = DetailModel(self.scene.cloth_verts, self.scene.body_verts,
                                  self.targets.frames, n.frequencies, n.latent_dim, n.width,
-                                 n.layers, n.max_offset, s.seed,
-                                 self._cloth_bound()).to(self.device)
+                                 n.layers, n.max_offset, s.seed, self._cloth_bound(),
+                                 n.knot_spacing).to(self.device)
         self.albedo_raw = torch.nn.Parameter(torch.zeros(self.scene.num_verts, 3,
                                                          device=self.device))
         self._setup_normal_loss(perceptual_weights)
@@ -172,7 +172,7 @@ class DetailStage(OptimizedStage):
         o = self.settings.optim
         m = self.model
         groups = [([p for p in (*m.cloth.parameters(), *m.body.parameters())], o.lr_network),
-                  ([m.cloth_codes, m.body_codes], o.lr_latent), ([self.albedo_raw], o.lr_albedo),
+                  (m.code_parameters(), o.lr_latent), ([self.albedo_raw], o.lr_albedo),
                   (self.refiner.rotation_parameters(), o.lr_pose),
                   (self.refiner.translation_parameters(), o.lr_translation)]
         return [{"params": [p for p in ps if p.requires_grad], "lr": lr, "base_lr": lr}

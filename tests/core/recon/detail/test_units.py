@@ -186,3 +186,36 @@ def test_last_resolve_pass_searches_past_a_touching_part():
     # Into the ball there is no clear point within reach: the vertex stays.
     stay = _ray_out(sdf, vertex, foot, -up, 0.001)
     assert np.all(stay == 0.0)
+
+
+@pytest.mark.parametrize("spacing", [0.0, 3.0])
+def test_code_spline_carries_a_smooth_deformation_to_frames_never_drawn(spacing):
+    """A breathing of the clothing that changes slowly over 19 frames, fitted on every
+    other frame: with codes on a spline the frames between follow (7% of the error left);
+    free codes give them only what the network learned for all frames (about the mean
+    deformation, half the error left)."""
+    cloth, _ = _sphere(1)
+    body, _ = _sphere(0, 0.08)
+    frames = 19
+    phase = torch.sin(torch.linspace(0.0, torch.pi, frames))               # slow over time
+    target = 0.008 * phase[:, None, None] * (cloth / cloth.norm(dim=1, keepdim=True))[None]
+    model = DetailModel(cloth, body, frames, 2, 8, 32, 2, 0.03, seed=0, knot_spacing=spacing)
+    params = [*model.cloth.parameters(), *model.code_parameters()]
+    optimizer = torch.optim.Adam(params, lr=1e-2)
+    drawn, unseen = torch.arange(0, frames, 2), torch.arange(1, frames, 2)
+
+    def error(idx):
+        with torch.no_grad():
+            return float((model.offsets(idx)[0] - target[idx]).norm(dim=-1).mean())
+
+    before = error(unseen)
+    for _ in range(300):
+        optimizer.zero_grad()
+        loss = ((model.offsets(drawn)[0] - target[drawn]) ** 2).sum(-1).mean() * 1e4
+        loss.backward()
+        optimizer.step()
+    assert error(drawn) < 0.05 * before                    # both fit the frames they see
+    if spacing:
+        assert error(unseen) < 0.15 * before
+    else:
+        assert error(unseen) > 0.35 * before
