@@ -37,16 +37,31 @@ def add_arguments(parser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
 
 
+# Seconds between two progress lines within a stage (a 300-frame clip spends minutes in one).
+LINE_EVERY_S = 5.0
+
+
 def _progress(quiet: bool):
+    """A stderr line per stage, its end, and every LINE_EVERY_S between: the whole job's
+    share done, the stage's count, the time taken and an estimate of the time left."""
     if quiet:
         return None
-    last = {"key": None}
+    from ..core.prepare.progress import Eta, duration
+
+    eta_of = Eta()
+    last = {"key": None, "at": -LINE_EVERY_S}
 
     def report(stage, step, total, fraction, message):
-        if (stage, message) != last["key"] or step >= total:
-            last["key"] = (stage, message)
-            what = f" {message}" if message else ""
-            print(f"[{fraction:4.0%}] {stage}{what} {step}/{total}", file=sys.stderr, flush=True)
+        now = eta_of.elapsed()
+        if (stage, message) == last["key"] and step < total and \
+                now - last["at"] < LINE_EVERY_S:
+            return
+        last.update(key=(stage, message), at=now)
+        what = f" {message}" if message else ""
+        eta = eta_of(fraction)
+        left = f", about {duration(eta)} left" if eta is not None and fraction < 1 else ""
+        print(f"[{fraction:4.0%}] {stage}{what} {step}/{total} ({duration(now)}{left})",
+              file=sys.stderr, flush=True)
 
     return report
 

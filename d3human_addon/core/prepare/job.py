@@ -8,7 +8,6 @@ add-on drives both with the same poller (progress bar, cancel, errors).
 from __future__ import annotations
 
 import os
-import time
 from pathlib import Path
 
 from ..tasks import BackgroundTask, Event
@@ -35,13 +34,13 @@ class PrepareJob(BackgroundTask):
 
     def _work(self) -> None:
         from .pipeline import prepare_sequence
+        from .progress import Eta
 
-        started = time.monotonic()
+        eta_of = Eta()
         self.emit(Event("started", message=str(self.out)))
 
         def progress(stage, step, total, fraction, message):
-            elapsed = time.monotonic() - started
-            eta = elapsed * (1.0 - fraction) / fraction if fraction > 0.02 else None
+            eta = eta_of(fraction)
             what = f"{stage} {step}/{total}" + (f" ({message})" if message else "")
             self.emit(Event("progress", stage="prepare", step=round(fraction * self.STEPS),
                             total=self.STEPS, eta_s=eta, message=what))

@@ -7,9 +7,10 @@ from collections.abc import Callable
 
 from ..tasks import Cancelled
 
-# Stages in order, with their share of the total time (for a single overall fraction).
-STAGES = (("frames", 0.02), ("detect", 0.08), ("masks", 0.08), ("fit", 0.15),
-          ("parse", 0.15), ("refine", 0.40), ("report", 0.12))
+# Stages in order, with their share of the total time (for a single overall fraction and
+# the estimate of the time left), as measured on 96-, 240- and 300-frame clips.
+STAGES = (("frames", 0.04), ("detect", 0.18), ("masks", 0.05), ("fit", 0.10),
+          ("parse", 0.10), ("refine", 0.47), ("report", 0.06))
 _STAGE_START = {}
 _acc = 0.0
 for _name, _share in STAGES:
@@ -60,3 +61,30 @@ class Progress:
             return
         self._last = (stage, now)
         self.callback(stage, int(step), int(total), float(self._fraction), message)
+
+
+class Eta:
+    """Seconds left from the whole job's fraction done: elapsed * (1 - f) / f, None until
+    `settle` of the job is done (the first stages' shares are too coarse before)."""
+
+    def __init__(self, settle: float = 0.03):
+        self.started = time.monotonic()
+        self.settle = settle
+
+    def elapsed(self) -> float:
+        return time.monotonic() - self.started
+
+    def __call__(self, fraction: float) -> float | None:
+        if fraction < self.settle:
+            return None
+        return max(self.elapsed() * (1.0 - fraction) / fraction, 0.0)
+
+
+def duration(seconds: float) -> str:
+    """'45 s', '3 min 05 s', '1 h 02 min'."""
+    seconds = int(round(seconds))
+    if seconds < 60:
+        return f"{seconds} s"
+    if seconds < 3600:
+        return f"{seconds // 60} min {seconds % 60:02d} s"
+    return f"{seconds // 3600} h {seconds % 3600 // 60:02d} min"

@@ -15,7 +15,6 @@ The templates, posing and rendering are scene.py's; `make_job` builds the stage:
 
 from __future__ import annotations
 
-import math
 import time
 from pathlib import Path
 
@@ -28,6 +27,7 @@ from ...io.layout import LABEL_BODY, LABEL_CLOTH
 from ...io.result import load_result
 from ...spacing import evenly_spaced
 from ...tasks import Event
+from ..shared.frames import frame_schedule
 from ..shared.optimized import OptimizedStage
 from ..shared.pose import MotionRefiner, write_motion
 from ..shared.reports import LossHistory, stage_timings, write_loss_curves
@@ -48,17 +48,6 @@ LOSS_NAMES = ("total", "perceptual", "normal", "mask", "rgb", "collision",
               "normal_consistency", "laplacian", "stretch", "pose_prior", "pose_smoothness")
 # Cached target features above this size are recomputed every step instead (bytes).
 FEATURE_CACHE_BYTES = 512 * 2 ** 20
-
-
-def frame_schedule(frames: int, steps: int, per_step: int, seed: int) -> torch.Tensor:
-    """(steps, B) int64 frames of every step: consecutive seeded permutations of all frames,
-    cut into batches of B = min(per_step, frames), so each frame is used equally often.
-    A pure function of its arguments: resuming at step i needs no generator state."""
-    per_step = min(per_step, frames)
-    gen = torch.Generator().manual_seed(int(seed))
-    epochs = math.ceil(steps * per_step / frames)
-    order = torch.cat([torch.randperm(frames, generator=gen) for _ in range(epochs)])
-    return order[:steps * per_step].reshape(steps, per_step)
 
 
 def person_crop(any_frame: torch.Tensor, margin: int) -> tuple[slice, slice]:

@@ -111,6 +111,8 @@ class TemplateSettings:
     resolution: int
     frames_per_step: int
     steps: int
+    template_frames: int
+    motion_steps: int
     grid: GridSettings
     optim: OptimSettings
     weights: LossWeights
@@ -128,6 +130,8 @@ def _validate(s: TemplateSettings) -> None:
         (s.resolution >= 16, "resolution must be at least 16 pixels"),
         (s.frames_per_step >= 1, "frames_per_step must be at least 1"),
         (s.steps >= 1, "steps must be at least 1"),
+        (s.template_frames >= 0 and s.motion_steps >= 0,
+         "template_frames and motion_steps must be >= 0"),
         (s.grid.cell > 0, "grid.cell must be positive"),
         (s.grid.margin >= 2 * s.grid.cell, "grid.margin must be at least two cells"),
         (0 <= s.grid.max_offset < 1, "grid.max_offset must be in [0, 1) cells"),

@@ -3,7 +3,9 @@
 Per step: marching tets on the clothed field -> hmSDF on the surface -> LBS of the canonical
 surface to a random batch of frames with the (refined) motion -> rasterization -> losses
 (silhouette, RGB vs albedo, normals, hmSDF labels, eikonal, hole terms, motion prior) ->
-one Adam step on the field and the motion residuals. `finish` extracts the clothing and the
+one Adam step on the field and the motion residuals. On a long clip the batches come from a
+subset of diverse frames (`template_frames`), and `motion_steps` more steps then fit the
+motion of every frame under the held template. `finish` extracts the clothing and the
 completed body and writes the result folder (see extract.py and outputs.py).
 """
 
@@ -24,6 +26,7 @@ from ...geometry.tetgrid import TetGrid, build_band_grid
 from ...render.shading import rasterize_mesh, vertex_normals
 from ...spacing import evenly_spaced
 from ...tasks import Event
+from ..shared.frames import diverse_frames, frame_schedule, pose_view_features
 from ..shared.optimized import OptimizedStage
 from ..shared.pose import MotionRefiner, write_motion
 from ..shared.reports import LossHistory, stage_timings, write_loss_curves
@@ -61,7 +64,7 @@ class TemplateStage(OptimizedStage):
         self.device = data.device
         self.seq = data.seq
         self.cache_dir = cache_dir
-        self.total_steps = settings.steps
+        self.total_steps = settings.steps + settings.motion_steps
         torch.manual_seed(settings.seed)
         self.generator = torch.Generator().manual_seed(settings.seed)
         self.targets = data.targets(settings.resolution)
@@ -74,6 +77,10 @@ class TemplateStage(OptimizedStage):
                                      refine.pose, refine.translation, refine.shape,
                                      refine.knot_spacing)
         self._check_masks_and_camera()
+        self.template_frames = self._choose_template_frames()
+        self.motion_schedule = frame_schedule(self.targets.frames, settings.motion_steps,
+                                              settings.frames_per_step, settings.seed)
+        self._held_surface = None
         self.grid, skin = self._build_grid(params["shape"])
         self.field = ClothedField(self.grid, skin, settings.grid.max_offset,
                                   settings.optim.hmsdf_clamp).to(self.device)
@@ -127,6 +134,18 @@ class TemplateStage(OptimizedStage):
         skin = transfer_skin_weights(grid.verts, None, verts, faces, weights, smoothing=0)
         return grid.to(self.device), skin.to(self.device)
 
+    @torch.no_grad()
+    def _choose_template_frames(self) -> torch.Tensor | None:
+        """(K,) int64 frames the template steps draw from: `template_frames` diverse poses
+        and views of the input motion when the clip has more; None: every frame."""
+        k, n = self.settings.template_frames, self.targets.frames
+        if k <= 0 or k >= n:
+            return None
+        features = pose_view_features(self.refiner.all_bone_transforms().cpu(),
+                                      self.targets.camera.world_to_camera.detach().cpu(),
+                                      self.refiner.bone_idx)
+        return torch.from_numpy(diverse_frames(features, k))
+
     def _view_coverage(self) -> float:
         """hull.view_coverage of the input motion's root and the cameras, every frame."""
         frames = torch.arange(self.targets.frames, device=self.device)
@@ -179,14 +198,19 @@ class TemplateStage(OptimizedStage):
         return keep
 
     def _param_groups(self) -> list[dict]:
-        o = self.settings.optim
-        groups = [(self.field.sdf, o.lr_sdf), (self.field.offset_raw, o.lr_offset),
-                  (self.field.hmsdf, o.lr_hmsdf), (self.field.albedo_raw, o.lr_albedo),
-                  *((p, o.lr_pose) for p in self.refiner.rotation_parameters()),
-                  *((p, o.lr_translation) for p in self.refiner.translation_parameters()),
-                  (self.refiner.shape_delta, o.lr_shape)]
-        return [{"params": [p], "lr": lr, "base_lr": lr} for p, lr in groups
-                if p.requires_grad and lr > 0]
+        """Adam groups; each decays over its own horizon: the field's over the template
+        steps, the motion's over those and the motion steps."""
+        o, s = self.settings.optim, self.settings
+        field, motion = s.steps, s.steps + s.motion_steps
+        groups = [(self.field.sdf, o.lr_sdf, field), (self.field.offset_raw, o.lr_offset, field),
+                  (self.field.hmsdf, o.lr_hmsdf, field),
+                  (self.field.albedo_raw, o.lr_albedo, field),
+                  *((p, o.lr_pose, motion) for p in self.refiner.rotation_parameters()),
+                  *((p, o.lr_translation, motion)
+                    for p in self.refiner.translation_parameters()),
+                  (self.refiner.shape_delta, o.lr_shape, field)]
+        return [{"params": [p], "lr": lr, "base_lr": lr, "horizon": horizon}
+                for p, lr, horizon in groups if p.requires_grad and lr > 0]
 
     @torch.no_grad()
     def _check_masks_and_camera(self) -> None:
@@ -215,16 +239,21 @@ class TemplateStage(OptimizedStage):
 
     # ---- one step --------------------------------------------------------------------------
     def _set_learning_rates(self, index: int) -> None:
-        decay = self.settings.optim.lr_decay ** (index / max(self.total_steps, 1))
         for group in self.optimizer.param_groups:
-            group["lr"] = group["base_lr"] * decay * self.lr_factor
+            progress = min(index / max(group["horizon"], 1), 1.0)
+            group["lr"] = (group["base_lr"] * self.settings.optim.lr_decay ** progress
+                           * self.lr_factor)
 
     def step(self, index: int) -> dict[str, float]:
         started = time.perf_counter()
         self._set_learning_rates(index)
         s, w = self.settings, self.settings.weights
-        n = self.targets.frames
-        frames = torch.randperm(n, generator=self.generator)[:min(s.frames_per_step, n)]
+        if index >= s.steps:
+            return self._motion_step(index, started)
+        pool = self.targets.frames if self.template_frames is None else len(self.template_frames)
+        frames = torch.randperm(pool, generator=self.generator)[:min(s.frames_per_step, pool)]
+        if self.template_frames is not None:
+            frames = self.template_frames[frames]
         surf = self.field.surface()
         if surf.faces.shape[0] == 0:
             raise OptimizationError(
@@ -236,6 +265,23 @@ class TemplateStage(OptimizedStage):
                                       surf.skin_idx)
         images = self._render(surf, posed, frames)
         terms = self._losses(surf, images, frames, index)
+        total = sum(getattr(w, k) * v for k, v in terms.items())
+        return self._take_step(total, terms, started)
+
+    def _motion_step(self, index: int, started: float) -> dict[str, float]:
+        """A step of the motion alone, under the template as the template steps left it
+        (extracted once, no gradient into the field): the image terms and the prior."""
+        if self._held_surface is None:
+            with torch.no_grad():
+                self._held_surface = self.field.surface()
+        surf = self._held_surface
+        frames = self.motion_schedule[index - self.settings.steps]
+        posed = linear_blend_skinning(surf.verts, surf.skin_w,
+                                      self.refiner.bone_transforms(frames.to(self.device)),
+                                      surf.skin_idx)
+        images = self._render(surf, posed, frames)
+        terms = self._losses(surf, images, frames, index, field_terms=False)
+        w = self.settings.weights
         total = sum(getattr(w, k) * v for k, v in terms.items())
         return self._take_step(total, terms, started)
 
@@ -255,7 +301,10 @@ class TemplateStage(OptimizedStage):
                 "albedo": attr[..., 1:4], "normals": attr[..., 4:7] if self.use_normals else None,
                 "visible_faces": torch.unique(visible_faces[visible_faces > 0]) - 1}
 
-    def _losses(self, surf, images: dict, frames: torch.Tensor, index: int) -> dict:
+    def _losses(self, surf, images: dict, frames: torch.Tensor, index: int,
+                field_terms: bool = True) -> dict:
+        """The step's loss terms; without `field_terms` only those of the images and the
+        motion prior (the field's own regularisers are constant under a held template)."""
         w, o = self.settings.weights, self.settings.optim
         f = frames.to(self.device)
         t = self.targets.batch(f)
@@ -271,15 +320,15 @@ class TemplateStage(OptimizedStage):
         if w.normal > 0 and images["normals"] is not None:
             terms["normal"] = L.normal_loss(images["normals"], t["normals"],
                                             covered & t["normal_valid"])
-        if w.eikonal > 0:
+        if w.eikonal > 0 and field_terms:
             terms["eikonal"] = L.eikonal_loss(self.field.sdf, self.grid, self.gradient_op)
-        if index >= o.hmsdf_start * self.total_steps:
+        if index >= o.hmsdf_start * self.settings.steps:
             if w.hmsdf > 0:
                 terms["hmsdf"] = L.hmsdf_label_loss(images["hm"], t["labels"], covered,
                                                     o.hmsdf_clamp)
-            if w.hole_opening > 0:
+            if w.hole_opening > 0 and field_terms:
                 terms["hole_opening"] = L.hole_opening_loss(surf.hm, w.hole_opening_margin)
-            if w.hole_regularization > 0:
+            if w.hole_regularization > 0 and field_terms:
                 visible = torch.zeros(surf.verts.shape[0], dtype=torch.bool, device=self.device)
                 visible[surf.faces[images["visible_faces"]].reshape(-1)] = True
                 terms["hole_regularization"] = L.hole_regularization_loss(surf.hm, visible,
@@ -297,6 +346,7 @@ class TemplateStage(OptimizedStage):
                 "torch_rng": torch.get_rng_state()}
 
     def _load_own_state(self, state: dict) -> None:
+        self._held_surface = None
         self.field.load_state(state["field"])
         self.generator.set_state(state["generator"])
         torch.set_rng_state(state["torch_rng"])

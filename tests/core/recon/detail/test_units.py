@@ -10,7 +10,7 @@ from d3human_addon.core.errors import ConfigError
 from d3human_addon.core.geometry.sdf import MeshSDF
 from d3human_addon.core.recon.detail import losses as D
 from d3human_addon.core.recon.detail.deform import DetailModel, positional_encoding
-from d3human_addon.core.recon.detail.stage import frame_schedule
+from d3human_addon.core.recon.shared.frames import frame_schedule
 from d3human_addon.core.recon.detail.collision import _ray_out
 from d3human_addon.core.recon.detail.settings import load_detail_settings
 from d3human_addon.core.render.camera import Camera

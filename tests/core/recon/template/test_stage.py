@@ -9,7 +9,7 @@ import pytest
 import torch
 import trimesh
 
-from d3human_addon.core.body.lbs import sparse_skin_weights
+from d3human_addon.core.body.lbs import linear_blend_skinning, sparse_skin_weights
 from d3human_addon.core.errors import InputError, OptimizationError
 from d3human_addon.core.eval.evaluate import evaluate
 from d3human_addon.core.geometry.mesh import is_manifold, is_watertight
@@ -236,3 +236,47 @@ def test_hull_room_and_start_follow_the_masks(small_sequence, tmp_path):
     filled = (started.grid.sdf < 0) & (torch.as_tensor(
         started.body_sdf(started.grid.verts.numpy())) > 0)
     assert int(filled.sum()) == started.grid_stats["started_inside"]
+
+
+def test_long_clip_template_frames_then_motion_steps_over_every_frame(small_sequence):
+    """With template_frames the template steps draw only from that many diverse frames; the
+    motion steps then draw every frame equally often, leave the field as it was and move
+    the motion of the frames the template never saw, towards their masks."""
+    settings = load_settings("quick", dict(SMALL, steps=40, template_frames=3,
+                                           motion_steps=24))
+    stage = TemplateStage(stage_input(small_sequence), settings)
+    chosen = stage.template_frames.tolist()
+    assert len(chosen) == 3 and chosen == sorted(set(chosen)) and stage.total_steps == 64
+    drawn = []
+    render = stage._render
+
+    def recording(surf, posed, frames):
+        drawn.append(frames.tolist())
+        return render(surf, posed, frames)
+
+    stage._render = recording
+    unseen = torch.tensor([f for f in range(6) if f not in chosen])
+
+    @torch.no_grad()
+    def mask_error(frames):
+        surf = stage.field.surface()
+        posed = linear_blend_skinning(surf.verts, surf.skin_w,
+                                      stage.refiner.bone_transforms(frames), surf.skin_idx)
+        images = render(surf, posed, frames)
+        return float(((images["silhouette"] - stage.targets.batch(frames)["person"]) ** 2)
+                     .mean())
+
+    for i in range(40):
+        stage.step(i)
+    assert {f for step in drawn for f in step} <= set(chosen)
+    sdf = stage.field.sdf.detach().clone()
+    residual = stage.refiner.rotation_residual(unseen).detach().clone()
+    before = mask_error(unseen)
+    drawn.clear()
+    for i in range(40, 64):
+        losses = stage.step(i)
+    assert "eikonal" not in losses and "mask" in losses
+    assert np.bincount(np.ravel(drawn), minlength=6).tolist() == [8] * 6
+    torch.testing.assert_close(stage.field.sdf.detach(), sdf)
+    assert float((stage.refiner.rotation_residual(unseen).detach() - residual).abs().max()) > 1e-3
+    assert mask_error(unseen) < 0.9 * before, (mask_error(unseen), before)
