@@ -22,8 +22,8 @@ DETAIL_PROFILES_PATH = Path(__file__).with_name("profiles.toml")
 class NetworkSettings:
     """Deformation MLPs (deform.py): encoding octaves, code size, width, hidden layers, and
     the offset bound in metres; loose clothing (far from the body template) gets up to
-    `loose_offset` more, in full from `loose_distance` metres away; `knot_spacing` > 0
-    puts the frame codes on a spline over time (deform.DetailModel)."""
+    `loose_offset` more, in full from `loose_distance` metres away; `knots_per_second`
+    > 0 puts the frame codes on a spline over time (deform.DetailModel)."""
 
     frequencies: int
     latent_dim: int
@@ -32,7 +32,7 @@ class NetworkSettings:
     max_offset: float
     loose_offset: float
     loose_distance: float
-    knot_spacing: float
+    knots_per_second: float
 
 
 @dataclass(frozen=True)
@@ -124,7 +124,8 @@ def _validate(s: DetailSettings) -> None:
         (n.max_offset > 0, "network.max_offset must be positive"),
         (n.loose_offset >= 0 and n.loose_distance > 0,
          "network.loose_offset must be >= 0 and network.loose_distance positive"),
-        (n.knot_spacing >= 0, "network.knot_spacing must be >= 0 (0: a code per frame)"),
+        (n.knots_per_second >= 0,
+         "network.knots_per_second must be >= 0 (0: a code per frame)"),
         (0 < s.optim.lr_decay <= 1, "optim.lr_decay must be in (0, 1]"),
         (s.optim.warmup_steps >= 0, "optim.warmup_steps must be >= 0"),
         (all(getattr(s.optim, f.name) >= 0 for f in dataclasses.fields(s.optim)),

@@ -29,7 +29,7 @@ from ...spacing import evenly_spaced
 from ...tasks import Event
 from ..shared.frames import frame_schedule
 from ..shared.optimized import OptimizedStage
-from ..shared.pose import MotionRefiner, write_motion
+from ..shared.pose import MotionRefiner, knot_spacing, write_motion
 from ..shared.reports import LossHistory, stage_timings, write_loss_curves
 from ..shared.targets import SequenceInput
 from ..template import losses as L
@@ -104,14 +104,16 @@ class DetailStage(OptimizedStage):
         self.refining = s.refine.pose or s.refine.translation
         self.refiner = MotionRefiner(self.body, params, template.refine.bones_for(self.body.name),
                                      s.refine.pose, s.refine.translation, False,
-                                     template.refine.knot_spacing)
+                                     knot_spacing(template.refine.knots_per_second,
+                                                  self.seq.fps))
         # The stage-1 motion: the "template" rows of the comparisons.
         self.base_transforms = self.refiner.all_bone_transforms()
         n = s.network
         self.model = DetailModel(self.scene.cloth_verts, self.scene.body_verts,
                                  self.targets.frames, n.frequencies, n.latent_dim, n.width,
                                  n.layers, n.max_offset, s.seed, self._cloth_bound(),
-                                 n.knot_spacing).to(self.device)
+                                 knot_spacing(n.knots_per_second, self.seq.fps)
+                                 ).to(self.device)
         self.albedo_raw = torch.nn.Parameter(torch.zeros(self.scene.num_verts, 3,
                                                          device=self.device))
         self._setup_normal_loss(perceptual_weights)

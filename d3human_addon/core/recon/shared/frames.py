@@ -14,6 +14,8 @@ def frame_schedule(frames: int, steps: int, per_step: int, seed: int) -> torch.T
     cut into batches of B = min(per_step, frames), so each frame is used equally often.
     A pure function of its arguments: resuming at step i needs no generator state."""
     per_step = min(per_step, frames)
+    if steps <= 0 or per_step <= 0:
+        return torch.zeros(0, max(per_step, 0), dtype=torch.int64)
     gen = torch.Generator().manual_seed(int(seed))
     epochs = math.ceil(steps * per_step / frames)
     order = torch.cat([torch.randperm(frames, generator=gen) for _ in range(epochs)])

@@ -40,6 +40,14 @@ FREE_PRIOR = 15.0
 FREE_SCALE = 0.1
 
 
+def knot_spacing(knots_per_second: float, fps: float) -> float:
+    """Frames between spline knots for `knots_per_second` at `fps` (at least one frame:
+    a sparse clip gets a knot per frame); 0 when knots_per_second is 0 (no spline)."""
+    if knots_per_second <= 0:
+        return 0.0
+    return max(float(fps) / knots_per_second, 1.0)
+
+
 def spline_basis(frames: int, spacing: float, device=None) -> torch.Tensor:
     """(N, C) float32 uniform cubic B-spline basis: row n weighs the C control points at
     frame n, with knots every `spacing` frames (C = floor((N - 1) / spacing) + 4). Rows

@@ -79,7 +79,7 @@ class RefineSettings:
     pose: bool
     translation: bool
     shape: bool
-    knot_spacing: float
+    knots_per_second: float
     anny_bones: tuple[str, ...]
     smpl_bones: tuple[str, ...]
 
@@ -139,7 +139,8 @@ def _validate(s: TemplateSettings) -> None:
         (0 < s.grid.hull_vote <= 1, "grid.hull_vote must be in (0, 1]"),
         (s.grid.hull_dilate >= 0 and s.grid.hull_frames >= 1,
          "grid.hull_dilate must be >= 0 pixels and grid.hull_frames at least 1"),
-        (s.refine.knot_spacing >= 0, "refine.knot_spacing must be >= 0 (0: per-frame only)"),
+        (s.refine.knots_per_second >= 0,
+         "refine.knots_per_second must be >= 0 (0: per-frame residuals only)"),
         (0 < s.optim.lr_decay <= 1, "optim.lr_decay must be in (0, 1]"),
         (s.optim.hmsdf_clamp > 0, "optim.hmsdf_clamp must be positive"),
         (0 <= s.optim.hmsdf_start < 1, "optim.hmsdf_start must be in [0, 1)"),

@@ -28,7 +28,7 @@ from ...spacing import evenly_spaced
 from ...tasks import Event
 from ..shared.frames import diverse_frames, frame_schedule, pose_view_features
 from ..shared.optimized import OptimizedStage
-from ..shared.pose import MotionRefiner, write_motion
+from ..shared.pose import MotionRefiner, knot_spacing, write_motion
 from ..shared.reports import LossHistory, stage_timings, write_loss_curves
 from ..shared.targets import SequenceInput
 from . import losses as L
@@ -75,7 +75,7 @@ class TemplateStage(OptimizedStage):
         refine = settings.refine
         self.refiner = MotionRefiner(self.body, params, refine.bones_for(self.body.name),
                                      refine.pose, refine.translation, refine.shape,
-                                     refine.knot_spacing)
+                                     knot_spacing(refine.knots_per_second, self.seq.fps))
         self._check_masks_and_camera()
         self.template_frames = self._choose_template_frames()
         self.motion_schedule = frame_schedule(self.targets.frames, settings.motion_steps,

@@ -13,6 +13,7 @@ def test_schedule_uses_every_frame_equally_often():
     assert schedule.shape == (14, 3)
     assert np.bincount(schedule.reshape(-1).numpy(), minlength=7).tolist() == [6] * 7
     torch.testing.assert_close(schedule, frame_schedule(7, 14, 3, 2))
+    assert frame_schedule(7, 0, 3, 2).shape == (0, 3)       # no steps: an empty schedule
 
 
 def test_diverse_frames_keep_the_pose_that_occurs_once():

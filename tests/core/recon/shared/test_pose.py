@@ -206,3 +206,11 @@ def test_a_smooth_error_is_removed_on_frames_never_drawn(anny, spacing):
         assert joint_error(odd) < 0.25 * before
     else:
         assert joint_error(odd) == pytest.approx(before, rel=1e-4)
+
+
+def test_knots_per_second_become_frames_between_knots():
+    from d3human_addon.core.recon.shared.pose import knot_spacing
+
+    assert knot_spacing(7.5, 30.0) == 4.0
+    assert knot_spacing(7.5, 3.0) == 1.0        # a sparse clip: a knot every frame
+    assert knot_spacing(0.0, 30.0) == 0.0       # no spline
