@@ -65,9 +65,16 @@ def _skin_dense(points, weights, bone_transforms):
 
 
 def _skin_sparse(points, weights, bone_idx, bone_transforms):
-    # Gathering K transforms per point keeps memory at (B, P, K, 3, 4), not (P, J).
-    selected = bone_transforms[:, bone_idx, :3, :]                     # (B, P, K, 3, 4)
-    blended = (weights[None, :, :, None, None] * selected).sum(2)      # (B, P, 3, 4)
+    # The blend as one sparse (P, J) @ (J, 12 B) product: gathering K transforms per point
+    # would cost a (B, P, K, 3, 4) scatter-add in backward (~1.5x slower on CPU).
+    count, k = bone_idx.shape
+    batch, bones = bone_transforms.shape[:2]
+    rows = torch.arange(count, device=bone_idx.device).repeat_interleave(k)
+    blend = torch.sparse_coo_tensor(torch.stack([rows, bone_idx.reshape(-1)]),
+                                    weights.reshape(-1), (count, bones))
+    cols = bone_transforms[:, :, :3, :].permute(1, 0, 2, 3).reshape(bones, batch * 12)
+    blended = torch.sparse.mm(blend, cols.to(weights.dtype)).reshape(
+        count, batch, 3, 4).transpose(0, 1)                            # (B, P, 3, 4)
     batched = points if points.dim() == 3 else points[None]
     return (blended[..., :3] @ batched[..., None]).squeeze(-1) + blended[..., 3]
 
