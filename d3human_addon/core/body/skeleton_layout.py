@@ -102,6 +102,13 @@ class SkeletonLayout:
             groups[j] = face
         return groups
 
+    def limb_bones(self) -> list[int]:
+        """The body group without the toes (every bone below a foot): the bones whose turns
+        move large parts of the surface, in bone order."""
+        toes = {j for leg in self.legs.values() for j in self.descendants(leg.foot)}
+        return [j for j, group in enumerate(self.bone_groups())
+                if group == BONE_GROUPS[0] and j not in toes]
+
 
 def floor_shift(verts: np.ndarray) -> np.ndarray:
     """(3,) float64: the translation that puts the lowest of `verts` (V, 3, metres, Z up)

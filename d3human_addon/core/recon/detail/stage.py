@@ -29,7 +29,7 @@ from ...spacing import evenly_spaced
 from ...tasks import Event
 from ..shared.frames import frame_schedule
 from ..shared.optimized import OptimizedStage
-from ..shared.pose import MotionRefiner, knot_spacing, write_motion
+from ..shared.pose import MotionRefiner, knot_spacing, refined_bones, write_motion
 from ..shared.reports import LossHistory, stage_timings, write_loss_curves
 from ..shared.targets import SequenceInput
 from ..template import losses as L
@@ -102,7 +102,8 @@ class DetailStage(OptimizedStage):
         self.motion = load_motion(result.motion_path)
         params = self.body.params_from_motion(self.motion, str(result.motion_path))
         self.refining = s.refine.pose or s.refine.translation
-        self.refiner = MotionRefiner(self.body, params, template.refine.bones_for(self.body.name),
+        self.refiner = MotionRefiner(self.body, params,
+                                     refined_bones(self.body, template.refine),
                                      s.refine.pose, s.refine.translation, False,
                                      knot_spacing(template.refine.knots_per_second,
                                                   self.seq.fps))

@@ -40,6 +40,23 @@ FREE_PRIOR = 15.0
 FREE_SCALE = 0.1
 
 
+def refined_bones(body: BodyModel, refine) -> tuple[str, ...]:
+    """Names of the bones refined besides the root, for `refine` (the stage-1 RefineSettings):
+    with bone_set "major" its list for the body model ("smplx" shares SMPL's body joints);
+    with "body" every bone of the skeleton's body that carries skin weight, found from the
+    hierarchy (`SkeletonLayout.limb_bones`: fingers, toes and face excepted)."""
+    if refine.bone_set == "major":
+        return refine.anny_bones if body.name == "anny" else refine.smpl_bones
+    from ...body.skeleton_layout import skeleton_layout
+
+    with torch.no_grad():
+        _, joints = body.canonical(body.default_shape())
+        weighted = body.skinning_weights().sum(0) > 0
+    layout = skeleton_layout(list(body.bone_names), body.parents.cpu().numpy(),
+                             joints.cpu().numpy(), source=f"the {body.name} model")
+    return tuple(body.bone_names[j] for j in layout.limb_bones() if j != 0 and weighted[j])
+
+
 def knot_spacing(knots_per_second: float, fps: float) -> float:
     """Frames between spline knots for `knots_per_second` at `fps` (at least one frame:
     a sparse clip gets a knot per frame); 0 when knots_per_second is 0 (no spline)."""

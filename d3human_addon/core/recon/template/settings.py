@@ -18,6 +18,9 @@ from ...config import load_profile, raise_first_failure, read_profiles
 from ...errors import ConfigError, InputError
 
 PROFILES_PATH = Path(__file__).with_name("profiles.toml")
+# refine.bone_set: the profile's lists of major bones, or every bone of the body found from
+# the skeleton (shared/pose.refined_bones).
+BONE_SETS = ("major", "body")
 
 
 @dataclass(frozen=True)
@@ -80,12 +83,10 @@ class RefineSettings:
     translation: bool
     shape: bool
     knots_per_second: float
+    bone_set: str
     anny_bones: tuple[str, ...]
     smpl_bones: tuple[str, ...]
 
-    def bones_for(self, body_model: str) -> tuple[str, ...]:
-        """Bone names refined for `body_model` ("smplx" shares SMPL's body joints)."""
-        return self.anny_bones if body_model == "anny" else self.smpl_bones
 
 
 @dataclass(frozen=True)
@@ -139,6 +140,8 @@ def _validate(s: TemplateSettings) -> None:
         (0 < s.grid.hull_vote <= 1, "grid.hull_vote must be in (0, 1]"),
         (s.grid.hull_dilate >= 0 and s.grid.hull_frames >= 1,
          "grid.hull_dilate must be >= 0 pixels and grid.hull_frames at least 1"),
+        (s.refine.bone_set in BONE_SETS,
+         f"refine.bone_set must be one of {', '.join(BONE_SETS)}"),
         (s.refine.knots_per_second >= 0,
          "refine.knots_per_second must be >= 0 (0: per-frame residuals only)"),
         (0 < s.optim.lr_decay <= 1, "optim.lr_decay must be in (0, 1]"),

@@ -28,7 +28,7 @@ from ...spacing import evenly_spaced
 from ...tasks import Event
 from ..shared.frames import diverse_frames, frame_schedule, pose_view_features
 from ..shared.optimized import OptimizedStage
-from ..shared.pose import MotionRefiner, knot_spacing, write_motion
+from ..shared.pose import MotionRefiner, knot_spacing, refined_bones, write_motion
 from ..shared.reports import LossHistory, stage_timings, write_loss_curves
 from ..shared.targets import SequenceInput
 from . import losses as L
@@ -73,7 +73,7 @@ class TemplateStage(OptimizedStage):
         self.motion = data.motion
         params = self.body.params_from_motion(self.motion, str(data.motion_path))
         refine = settings.refine
-        self.refiner = MotionRefiner(self.body, params, refine.bones_for(self.body.name),
+        self.refiner = MotionRefiner(self.body, params, refined_bones(self.body, refine),
                                      refine.pose, refine.translation, refine.shape,
                                      knot_spacing(refine.knots_per_second, self.seq.fps))
         self._check_masks_and_camera()

@@ -214,3 +214,20 @@ def test_knots_per_second_become_frames_between_knots():
     assert knot_spacing(7.5, 30.0) == 4.0
     assert knot_spacing(7.5, 3.0) == 1.0        # a sparse clip: a knot every frame
     assert knot_spacing(0.0, 30.0) == 0.0       # no spline
+
+
+def test_body_bone_set_is_found_from_the_hierarchy(anny):
+    """"body": every weighted bone of the skeleton's body, the major list's among them, and
+    no finger, toe or face bone; "major": the profile's list."""
+    from d3human_addon.core.recon.shared.pose import refined_bones
+    from d3human_addon.core.recon.template.settings import load_settings
+
+    major = load_settings("quick").refine
+    assert refined_bones(anny, major) == major.anny_bones
+    body = refined_bones(anny, load_settings("quick", {"refine": {"bone_set": "body"}}).refine)
+    assert set(major.anny_bones) < set(body) and anny.bone_names[0] not in body
+    assert {"spine04", "spine02", "neck02", "upperarm02.L", "lowerleg02.R"} <= set(body)
+    assert not any(n.startswith(("toe", "finger", "metacarpal", "jaw", "eye", "tongue"))
+                   for n in body), body
+    weights = anny.skinning_weights().detach().sum(0)
+    assert all(weights[anny.bone_names.index(n)] > 0 for n in body)
