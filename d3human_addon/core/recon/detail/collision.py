@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from ...body.lbs import linear_blend_skinning
 from ...errors import InputError
 from ...geometry.sdf import MeshSDF
 from .scene import LayeredTemplates
@@ -34,48 +35,59 @@ def resolve_penetrations(scene: LayeredTemplates, cloth_offsets: torch.Tensor,
     faces = scene.body_faces.cpu().numpy()
     for f in range(cloth_offsets.shape[0]):
         T = transforms[f:f + 1]
-        _, body = scene.posed((cloth_offsets[f:f + 1], body_offsets[f:f + 1]), T)
+        cloth, body = scene.posed((cloth_offsets[f:f + 1], body_offsets[f:f + 1]), T)
         try:
             sdf = MeshSDF(body[0].cpu().numpy(), faces)
         except InputError as exc:
             return stats, [f"detail: collision check skipped ({exc})"]
         blend = (scene.cloth_weights @ T[0, :, :3, :3].reshape(-1, 9)).reshape(-1, 3, 3)
-        for attempt in range(RESOLVE_PASSES + 1):
-            cloth, _ = scene.posed((cloth_offsets[f:f + 1], body_offsets[f:f + 1]), T)
-            cloth = cloth[0]
-            pts = cloth.cpu().numpy().astype(np.float64)
-            near = sdf.proximity.query(pts)
-            normal = sdf.pseudo_normals(near.face, near.feature)
-            normal /= np.linalg.norm(normal, axis=1, keepdims=True).clip(1e-12)
-            d = np.where(np.einsum("ij,ij->i", pts - near.point, normal) < 0, -near.distance,
-                         near.distance)
-            if attempt == 0:
-                stats["inside_before"] += int((d < 0).sum())
-                stats["closer_than_clearance_before"] += int((d < clearance).sum())
-                low = float(d.min()) * 1e3
-                stats["min_distance_mm_before"] = min(low, stats["min_distance_mm_before"]
-                                                      if stats["min_distance_mm_before"]
-                                                      is not None else low)
-            bad = np.nonzero(d < clearance)[0]
-            if len(bad) == 0 or attempt == RESOLVE_PASSES:
+        pts = cloth[0].cpu().numpy().astype(np.float64)
+        d, foot, normal = _signed_distance(sdf, pts)
+        stats["inside_before"] += int((d < 0).sum())
+        stats["closer_than_clearance_before"] += int((d < clearance).sum())
+        low = float(d.min()) * 1e3
+        stats["min_distance_mm_before"] = min(low, stats["min_distance_mm_before"]
+                                              if stats["min_distance_mm_before"]
+                                              is not None else low)
+        # Only the vertices that start too close ever move, so only they are posed and
+        # measured again (the body does not change within a frame).
+        candidates = np.nonzero(d < clearance)[0]
+        for attempt in range(RESOLVE_PASSES):
+            bad = candidates[d[candidates] < clearance]
+            if len(bad) == 0:
                 break
             # A tiny extra margin, so round-off cannot leave a vertex just under the clearance.
             if attempt < PUSH_PASSES:
                 move = (clearance - d[bad] + 1e-5)[:, None] * normal[bad]
             elif attempt < RESOLVE_PASSES - 1:
-                move = near.point[bad] + (clearance + 1e-5) * normal[bad] - pts[bad]
+                move = foot[bad] + (clearance + 1e-5) * normal[bad] - pts[bad]
             else:
-                move = _ray_out(sdf, pts[bad], near.point[bad], normal[bad], clearance)
+                move = _ray_out(sdf, pts[bad], foot[bad], normal[bad], clearance)
             move = torch.from_numpy(move).float().to(cloth_offsets.device)
             idx = torch.from_numpy(bad).to(cloth_offsets.device)
             canon = torch.linalg.solve(blend[idx], move[..., None])[..., 0]
             cloth_offsets[f, idx] += canon
+            moved = linear_blend_skinning(scene.cloth_verts[idx] + cloth_offsets[f, idx],
+                                          scene.cloth_weights[idx], T)[0]
+            pts[bad] = moved.cpu().numpy().astype(np.float64)
+            d[bad], foot[bad], normal[bad] = _signed_distance(sdf, pts[bad])
         stats["inside_after"] += int((d < 0).sum())
         low = float(d.min()) * 1e3
         stats["min_distance_mm_after"] = min(low, stats["min_distance_mm_after"]
                                              if stats["min_distance_mm_after"] is not None
                                              else low)
     return stats, []
+
+
+def _signed_distance(sdf: MeshSDF, pts: np.ndarray):
+    """(P,) signed distances of `pts` to the body (negative inside, by the nearest point's
+    pseudo-normal), (P, 3) nearest body points and (P, 3) unit pseudo-normals there."""
+    near = sdf.proximity.query(pts)
+    normal = sdf.pseudo_normals(near.face, near.feature)
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True).clip(1e-12)
+    d = np.where(np.einsum("ij,ij->i", pts - near.point, normal) < 0, -near.distance,
+                 near.distance)
+    return d, near.point, normal
 
 
 def _ray_out(sdf: MeshSDF, pts: np.ndarray, foot: np.ndarray, normal: np.ndarray,
