@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/long.py [--sequence SEQ] [--frames 24,96,240] [--stages template]
                                    [--set KEY=VALUE ...] [--profile quick] [--threads 0]
+                                   [--device cpu]
                                    [--eval-frames 24] [--samples 50000] [--out DIR] [--rerun]
                                    [--garment tshirt-shorts] [--resolution 256] [--seed 0]
 
@@ -12,7 +13,7 @@ written into OUT. Each shorter clip is a subset of it (`core.io.subsample`, fram
 source frame floor(i * MAX / N): every (MAX / N)-th frame when N divides MAX), so every
 length covers the same motion and the shorter ones are sparser in time.
 
-Per clip: `d3human reconstruct --device cpu --stages STAGES --overwrite` (the --set items
+Per clip: `d3human reconstruct --device DEVICE --stages STAGES --overwrite` (the --set items
 and --threads passed on) as a child process, whose wall time and peak resident memory
 (os.wait4's rusage: the child and anything it waited for) are recorded, then `d3human eval
 --no-baseline --per-frame` on at most --eval-frames evenly spaced frames (0:N:step) with
@@ -93,9 +94,11 @@ def clip_of(source: Path, total: int, frames: int, out: Path) -> Path:
 
 
 def run_name(args, frames: int) -> str:
-    """`N[_full][_PROFILE][_SETS]`: rows of different settings keep their own folders."""
+    """`N[_full][_PROFILE][_DEVICE][_SETS]`: rows of different settings keep their own
+    folders."""
     tag = "_full" if "detail" in args.stages else ""
     tag += "" if args.profile == "quick" else f"_{args.profile}"
+    tag += "" if args.device == "cpu" else f"_{args.device}"
     tag += "".join("_" + re.sub(r"[^A-Za-z0-9.-]", "-", s.replace("=", "-")) for s in args.set)
     return f"{frames}{tag}"
 
@@ -107,7 +110,7 @@ def run_one(args, clip: Path, frames: int, out: Path) -> dict:
     step = math.ceil(frames / args.eval_frames)
     scores = out / "runs" / f"eval_{name}.json"
     recon = cli("reconstruct", str(clip), "--out", str(result), "--stages", args.stages,
-                "--profile", args.profile, "--device", "cpu", "--threads", str(args.threads),
+                "--profile", args.profile, "--device", args.device, "--threads", str(args.threads),
                 "--overwrite", *[item for s in args.set for item in ("--set", s)])
     score = cli("eval", str(result), "--gt", str(clip), "--frames", f"0:{frames}:{step}",
                 "--samples", str(args.samples), "--per-frame", "--no-baseline",
@@ -144,7 +147,7 @@ def _seconds(value) -> str:
 def print_table(args, source: Path, total: int, rows: list[dict]) -> None:
     sets = " ".join(f"`{s}`" for s in args.set) or "none"
     print(f"## long clips: stage{'s 1 + 2' if 'detail' in args.stages else ' 1'}, "
-          f"profile {args.profile}, CPU\n")
+          f"profile {args.profile}, {args.device}\n")
     print(f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"--threads {args.threads}, OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', '-')}"
           f"; source {source} ({total} frames); clip of N frames = every {total}/N-th "
@@ -177,6 +180,7 @@ def main() -> None:
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="passed to every reconstruct (repeatable)")
     parser.add_argument("--profile", default="quick")
+    parser.add_argument("--device", default="cpu", help="reconstruct's --device (cpu, cuda)")
     parser.add_argument("--threads", type=int, default=0,
                         help="reconstruct's --threads (0: torch's default)")
     parser.add_argument("--eval-frames", type=int, default=24,
