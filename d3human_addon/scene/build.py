@@ -12,6 +12,7 @@ its (hidden) meta-rig. A swapped garment (`add_swapped_garment`) joins a built o
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -299,10 +300,17 @@ def build_scene(result, name: str = "reconstruction", cache_dir: str | None = No
 
     rig = result_rig_bones(result, rig)  # a wrong rig fails before the slow part
     name = objects.unique_collection_name(name)
-    if cache_dir is None:
+    made = cache_dir is None
+    if made:
         cache_dir = cache_folder(name, blend_path)
-    prepared = prepare_build(result, name, cache_dir, texture_size, shape_keys,
-                             triangles=triangles)
+        made = not os.path.exists(cache_dir) or not os.listdir(cache_dir)
+    try:
+        prepared = prepare_build(result, name, cache_dir, texture_size, shape_keys,
+                                 triangles=triangles)
+    except BaseException:
+        if made:  # the folder is this build's own: a failed build leaves nothing behind
+            shutil.rmtree(cache_dir, ignore_errors=True)
+        raise
     return create_objects(prepared, with_camera, blend_path, rig=rig)
 
 

@@ -165,3 +165,32 @@ def test_a_failed_rigify_build_leaves_no_half_built_collection(clean_scene, gt_r
                     with_camera=False, rig="rigify")
     assert data_names() == before
     assert bpy.context.object is None
+
+
+def test_a_failed_build_leaves_no_cache_folder_of_its_own(clean_scene, gt_result, tmp_path,
+                                                          monkeypatch):
+    """A build that fails while preparing removes the cache folder it made beside the .blend
+    (an existing one it was given is left alone)."""
+    import os
+
+    from d3human_addon.core.errors import InputError
+    from d3human_addon.scene import build_job
+
+    def failing(result, name, cache_dir, *args, **kwargs):
+        """Fails as a bake can, after writing its first texture."""
+        os.makedirs(cache_dir, exist_ok=True)
+        with open(os.path.join(cache_dir, "body_albedo.png"), "wb") as fh:
+            fh.write(b"partial")
+        raise InputError("the bake failed")
+
+    monkeypatch.setattr(build_job, "prepare_build", failing)
+    blend = tmp_path / "shot.blend"
+    with pytest.raises(InputError, match="bake failed"):
+        build_scene(gt_result, name="fails", blend_path=str(blend), texture_size=0)
+    assert not (tmp_path / "shot_d3human" / "fails").exists()
+    given = tmp_path / "given"
+    given.mkdir()
+    (given / "kept.txt").write_text("x")
+    with pytest.raises(InputError, match="bake failed"):
+        build_scene(gt_result, name="fails", cache_dir=str(given), texture_size=0)
+    assert (given / "kept.txt").is_file()
