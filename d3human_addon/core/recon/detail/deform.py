@@ -193,15 +193,18 @@ class DetailModel(nn.Module):
     @torch.no_grad()
     def all_offsets(self, chunk: int = 4) -> tuple[torch.Tensor, torch.Tensor]:
         """Offsets of every frame, (N, Vc, 3) and (N, Vb, 3), computed `chunk` frames at a
-        time (memory stays at a batch's)."""
-        n = self.cloth_codes.shape[0]
+        time (memory stays at a batch's) into outputs allocated once: small per-chunk results
+        kept between the chunks' large temporaries would fragment the heap, which on a long
+        clip held on to about 5 MB per frame)."""
+        n, device = self.cloth_codes.shape[0], self.cloth_codes.device
         cloth_base = self.cloth.point_features(self.cloth_encoded)
         body_base = self.body.point_features(self.body_encoded)
-        cloth, body = [], []
+        cloth = torch.empty(n, self.cloth_encoded.shape[0], 3, device=device)
+        body = torch.empty(n, self.body_encoded.shape[0], 3, device=device)
         for start in range(0, n, chunk):
-            idx = torch.arange(start, min(start + chunk, n), device=self.cloth_codes.device)
+            idx = torch.arange(start, min(start + chunk, n), device=device)
             cloth_codes, body_codes = self.frame_codes(idx)
-            cloth.append(self.cloth(self.cloth_encoded, cloth_codes, cloth_base,
-                                    self.cloth_bound))
-            body.append(self.body(self.body_encoded, body_codes, body_base))
-        return torch.cat(cloth), torch.cat(body)
+            cloth[idx] = self.cloth(self.cloth_encoded, cloth_codes, cloth_base,
+                                    self.cloth_bound)
+            body[idx] = self.body(self.body_encoded, body_codes, body_base)
+        return cloth, body
