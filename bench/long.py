@@ -24,7 +24,8 @@ per-frame CD all (min / median / max).
 OUT holds the clips (clip_N), and per row, named N[_full][_PROFILE][_SETS], its result
 (result_NAME), logs and run record (runs/NAME.json); a row whose record was made by the
 same commands is reused unless --rerun, so a table can be re-printed or extended. The
-environment (OMP_NUM_THREADS) and niceness pass to the children. Times on a shared machine are noisy: compare rows of one run only.
+environment (OMP_NUM_THREADS) and niceness pass to the children. Times on a shared machine
+are noisy: compare rows of one run only.
 """
 
 from __future__ import annotations

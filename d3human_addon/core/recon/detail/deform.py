@@ -7,8 +7,8 @@ learned per-frame latent code, D an MLP whose last layer starts near zero, so st
 reproduces the stage-1 templates. With `knot_spacing` > 0, h_t is a uniform cubic B-spline
 over time plus a slower per-frame part (as the motion residuals, shared/pose.py): a step
 that draws a few frames then moves the codes of the frames around them too, which is what
-keeps every frame of a long clip improving. Clothing and body have separate networks and separate
-codes (the authors' release shared one network by mistake; garments and skin move
+keeps every frame of a long clip improving. Clothing and body have separate networks and
+separate codes (the authors' release shared one network by mistake; garments and skin move
 differently). Offsets are bounded by `max_offset` (tanh), so no step can throw a vertex away.
 """
 

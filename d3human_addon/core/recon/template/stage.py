@@ -247,9 +247,15 @@ class TemplateStage(OptimizedStage):
     def step(self, index: int) -> dict[str, float]:
         started = time.perf_counter()
         self._set_learning_rates(index)
-        s, w = self.settings, self.settings.weights
+        s = self.settings
         if index >= s.steps:
-            return self._motion_step(index, started)
+            # A step of the motion alone, under the template as the template steps left it
+            # (extracted once, no gradient into the field).
+            if self._held_surface is None:
+                with torch.no_grad():
+                    self._held_surface = self.field.surface()
+            return self._fit(self._held_surface, self.motion_schedule[index - s.steps], index,
+                             started, field_terms=False)
         pool = self.targets.frames if self.template_frames is None else len(self.template_frames)
         frames = torch.randperm(pool, generator=self.generator)[:min(s.frames_per_step, pool)]
         if self.template_frames is not None:
@@ -260,27 +266,16 @@ class TemplateStage(OptimizedStage):
                 f"the clothed surface vanished at step {index}: the silhouettes pulled it "
                 f"away everywhere; the person masks and the camera most likely disagree "
                 f"(check camera.json against the masks of {self.seq.path})")
-        posed = linear_blend_skinning(surf.verts, surf.skin_w,
-                                      self.refiner.bone_transforms(frames.to(self.device)),
-                                      surf.skin_idx)
-        images = self._render(surf, posed, frames)
-        terms = self._losses(surf, images, frames, index)
-        total = sum(getattr(w, k) * v for k, v in terms.items())
-        return self._take_step(total, terms, started)
+        return self._fit(surf, frames, index, started)
 
-    def _motion_step(self, index: int, started: float) -> dict[str, float]:
-        """A step of the motion alone, under the template as the template steps left it
-        (extracted once, no gradient into the field): the image terms and the prior."""
-        if self._held_surface is None:
-            with torch.no_grad():
-                self._held_surface = self.field.surface()
-        surf = self._held_surface
-        frames = self.motion_schedule[index - self.settings.steps]
+    def _fit(self, surf, frames: torch.Tensor, index: int, started: float,
+             field_terms: bool = True) -> dict[str, float]:
+        """Pose `surf` to `frames`, render, and take one Adam step on the losses."""
         posed = linear_blend_skinning(surf.verts, surf.skin_w,
                                       self.refiner.bone_transforms(frames.to(self.device)),
                                       surf.skin_idx)
         images = self._render(surf, posed, frames)
-        terms = self._losses(surf, images, frames, index, field_terms=False)
+        terms = self._losses(surf, images, frames, index, field_terms)
         w = self.settings.weights
         total = sum(getattr(w, k) * v for k, v in terms.items())
         return self._take_step(total, terms, started)
