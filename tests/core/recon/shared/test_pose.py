@@ -222,7 +222,7 @@ def test_body_bone_set_is_found_from_the_hierarchy(anny):
     from d3human_addon.core.recon.shared.pose import refined_bones
     from d3human_addon.core.recon.template.settings import load_settings
 
-    major = load_settings("quick").refine
+    major = load_settings("quick", {"refine": {"bone_set": "major"}}).refine
     assert refined_bones(anny, major) == major.anny_bones
     body = refined_bones(anny, load_settings("quick", {"refine": {"bone_set": "body"}}).refine)
     assert set(major.anny_bones) < set(body) and anny.bone_names[0] not in body
