@@ -2,7 +2,8 @@
 
 Input motion comes from a pose estimator and is noisy by a few degrees on every joint; a
 template fitted to such poses averages the errors into the surface. Refining the root and the
-major joints per frame, from the first step on, is what decides the accuracy (DESIGN.md §4).
+body's bones per frame (`refined_bones`), from the first step on, is what decides the accuracy
+(DESIGN.md §4).
 
 Residuals are axis-angle deltas (radians) composed on the left of each refined bone's rotation
 in the motion, in the body model's own convention (anny: `pose_from_rotations` with the motion
@@ -25,6 +26,7 @@ import torch
 from ...body.model import BodyModel
 from ...body.motion import load_motion, save_motion
 from ...body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from ...body.skeleton_layout import skeleton_layout
 from ...errors import ConfigError
 from ...io.layout import MOTION_NPZ
 from ...io.result import BONES_NPZ, write_bones
@@ -47,8 +49,6 @@ def refined_bones(body: BodyModel, refine) -> tuple[str, ...]:
     hierarchy (`SkeletonLayout.limb_bones`: fingers, toes and face excepted)."""
     if refine.bone_set == "major":
         return refine.anny_bones if body.name == "anny" else refine.smpl_bones
-    from ...body.skeleton_layout import skeleton_layout
-
     with torch.no_grad():
         _, joints = body.canonical(body.default_shape())
         weighted = body.skinning_weights().sum(0) > 0
