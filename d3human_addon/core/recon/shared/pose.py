@@ -2,7 +2,7 @@
 
 Input motion comes from a pose estimator and is noisy by a few degrees on every joint; a
 template fitted to such poses averages the errors into the surface. Refining the root and the
-body's bones per frame (`refined_bones`), from the first step on, is what decides the accuracy
+major bones per frame (`refined_bones`), from the first step on, is what decides the accuracy
 (DESIGN.md §4).
 
 Residuals are axis-angle deltas (radians) composed on the left of each refined bone's rotation
