@@ -10,7 +10,10 @@ and extracted again with `marching_tets`, in process:
     visible(x) = clothed_sdf(x) + clearance * ramp(x)   where x is nearer the visible body
                  than the garment and within `visible_depth` of it, +inf elsewhere
 
-with clothed_sdf the exact signed distance to the reconstructed clothed surface.
+with clothed_sdf the exact signed distance to the reconstructed clothed surface, and the
+visible body the body faces some camera saw (all of them when no views are given): a closing
+surface no camera saw, such as the underside of a skirt's hem, is not body skin, and the body
+model takes its place.
 
 `hidden` is the body model clipped to stay `clearance` inside the clothed surface, so no
 garment vertex lies inside the body; `visible` is the reconstructed surface itself where the
@@ -109,7 +112,8 @@ def _largest_component(verts: np.ndarray, faces: np.ndarray):
 def complete_body(grid: TetGrid, verts: torch.Tensor, surface_verts: np.ndarray,
                   surface_faces: np.ndarray, cloth_faces: np.ndarray,
                   body_model_sdf: torch.Tensor, clearance: float = 0.004,
-                  visible_depth: float = 0.04, seam_width: float = 0.02) -> CompletedBody:
+                  visible_depth: float = 0.04, seam_width: float = 0.02,
+                  seen_faces: np.ndarray | None = None) -> CompletedBody:
     """Build one watertight, manifold body from the visible body and the body model.
 
     Args:
@@ -122,6 +126,8 @@ def complete_body(grid: TetGrid, verts: torch.Tensor, surface_verts: np.ndarray,
         clearance: how far inside the clothed surface the hidden body stays, metres.
         visible_depth: depth of the visible-body zone under its surface, metres.
         seam_width: distance over which the visible body is drawn in near the seam, metres.
+        seen_faces: (F,) bool, the faces some camera saw; None: all. Body faces no camera
+            saw are completed from the body model like the clothing's.
     Returns:
         CompletedBody.
     Raises:
@@ -131,8 +137,12 @@ def complete_body(grid: TetGrid, verts: torch.Tensor, surface_verts: np.ndarray,
     surface_faces = np.asarray(surface_faces, np.int64)
     cloth_faces = np.asarray(cloth_faces, bool)
     surface_sdf = MeshSDF(surface_verts, surface_faces)
+    skin_faces = ~cloth_faces if seen_faces is None else ~cloth_faces & np.asarray(seen_faces,
+                                                                                  bool)
+    if not skin_faces.any():
+        skin_faces = ~cloth_faces  # nothing seen: keep the reconstruction rather than nothing
     cloth_points = surface_verts[np.unique(surface_faces[cloth_faces])]
-    visible_points = surface_verts[np.unique(surface_faces[~cloth_faces])]
+    visible_points = surface_verts[np.unique(surface_faces[skin_faces])]
     with torch.no_grad():
         x = verts.detach().cpu().double().numpy()
         # The exact distance to the clothed surface, not the optimized field (which is only

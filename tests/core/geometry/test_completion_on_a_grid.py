@@ -65,3 +65,23 @@ def test_completion_without_overlap_fails_clearly(scene):
     far = v + 10.0                         # a clothed surface far away from the body model
     with pytest.raises(OptimizationError, match="empty"):
         complete_body(grid, grid.verts, far, f, cloth_faces, torch.ones_like(body))
+
+
+def test_body_no_camera_saw_is_the_body_model(scene):
+    """An unseen body region (the bottom cap, z < -0.2, as under a skirt's hem) is completed
+    from the body model; the seen body below the garment stays the reconstruction."""
+    grid, v, f, cloth_faces, body = scene
+    centroid_z = v[f].mean(1)[:, 2]
+    seen = centroid_z > -0.2
+    done = complete_body(grid, grid.verts, v, f, cloth_faces, body, seen_faces=seen)
+    assert is_watertight(done.faces) and is_manifold(done.faces)
+    radius = np.linalg.norm(done.verts, axis=1)
+    # Beyond visible_depth of the seen body, the cap is the 0.27 m body model...
+    assert np.abs(radius[done.verts[:, 2] < -0.25] - 0.27).max() < 0.004
+    # ... and the seen band between the garment and the cap is still the 0.3 m surface.
+    band = (done.verts[:, 2] < -0.08) & (done.verts[:, 2] > -0.15)
+    assert np.abs(radius[band] - 0.3).max() < 0.004
+    # Without views, the same cap is the reconstruction.
+    whole = complete_body(grid, grid.verts, v, f, cloth_faces, body)
+    r = np.linalg.norm(whole.verts, axis=1)
+    assert np.abs(r[whole.verts[:, 2] < -0.25] - 0.3).max() < 0.004

@@ -1,12 +1,13 @@
 """From the optimized field to the two templates: split, region aggregation, body completion,
 skinning weights.
 
-    templates = extract_templates(field, grid, body, settings, band)
+    templates = extract_templates(field, grid, body, settings, band, views)
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import torch
@@ -104,8 +105,21 @@ class FittedBody:
     sdf: MeshSDF
 
 
+def grow_faces(faces: np.ndarray, chosen: np.ndarray, rings: int) -> np.ndarray:
+    """(F,) bool: `chosen` faces and those within `rings` edge neighbours of them."""
+    if rings <= 0 or not chosen.any():
+        return chosen
+    pairs = face_adjacency(faces)
+    grown = chosen.copy()
+    for _ in range(rings):
+        reached = grown[pairs[:, 0]] | grown[pairs[:, 1]]
+        grown[pairs[reached].reshape(-1)] = True
+    return grown
+
+
 def extract_templates(field: ClothedField, grid: TetGrid, body: FittedBody,
-                      settings: ExtractSettings, band: float) -> Templates:
+                      settings: ExtractSettings, band: float,
+                      views: Callable | None = None) -> Templates:
     """The clothing and completed body of an optimized `field` on `grid`.
 
     Args:
@@ -113,6 +127,10 @@ def extract_templates(field: ClothedField, grid: TetGrid, body: FittedBody,
         body: the fitted body model the completion and the skinning weights come from.
         settings: the profile's extraction settings.
         band: distance (metres) within which the body SDF is evaluated exactly.
+        views: `views(surface, faces)` -> (F,) int, in how many frames each of the surface's
+            `faces` is seen on the person; used when `settings.seen_frames` > 0: body faces
+            seen in fewer frames (after growing the seen ones by `seen_rings`) are completed
+            from the body model.
     """
     ex = settings
     with torch.no_grad():
@@ -133,10 +151,14 @@ def extract_templates(field: ClothedField, grid: TetGrid, body: FittedBody,
                                     "(mask value 2) never won over the body labels")
         cloth_v, cloth_f, _ = split.cloth(torch.from_numpy(labels))
         cloth_v, cloth_f = cloth_v.cpu().numpy(), cloth_f.cpu().numpy()
+        seen = None
+        if views is not None and ex.seen_frames > 0:
+            counts = views(surf, faces_kept)[split.face_parent.cpu().numpy()]
+            seen = grow_faces(faces, counts >= ex.seen_frames, ex.seen_rings)
         positions = field.positions()
         done = complete_body(grid, positions, verts, faces, labels == CLOTH,
                              body.sdf(positions.cpu(), band=band), ex.clearance,
-                             ex.visible_depth, ex.seam_width)
+                             ex.visible_depth, ex.seam_width, seen)
         cloth_v, pushed, largest_push = push_outside(cloth_v, done, 0.5 * ex.clearance)
     cloth_w = transfer_skin_weights(cloth_v, cloth_f, body.verts, body.shell_faces,
                                     body.weights).numpy()
@@ -150,6 +172,7 @@ def extract_templates(field: ClothedField, grid: TetGrid, body: FittedBody,
                   "boundary_loops": len(boundary_loops(cloth_f)),
                   "manifold": bool(is_manifold(cloth_f, allow_boundary=True))},
         "body": {"verts": int(len(done.verts)), "faces": int(len(done.faces)),
+                 "unseen_faces": 0 if seen is None else int((~seen & (labels != CLOTH)).sum()),
                  "visible_faces": int(done.visible.sum()),
                  "watertight": bool(is_watertight(done.faces)),
                  "manifold": bool(is_manifold(done.faces))},

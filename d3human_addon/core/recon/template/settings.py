@@ -29,7 +29,8 @@ class GridSettings:
     the person masks add beyond the margin (hull.py): reach in metres (0: none), vote a share
     of frames, dilate in pixels at the working resolution, frames at most this many;
     hull_init: the SDF starts with the hull filled where the camera went round the person by
-    at least hull_init_coverage degrees, beyond hull_init_clearance metres of the body."""
+    at least hull_init_coverage degrees and the hull beyond the band holds at least hull_init_room of the body
+    model's volume (loose clothing), beyond hull_init_clearance metres of the body."""
 
     cell: float
     margin: float
@@ -40,6 +41,7 @@ class GridSettings:
     hull_frames: int
     hull_init: bool
     hull_init_coverage: float
+    hull_init_room: float
     hull_init_clearance: float
 
 
@@ -99,6 +101,8 @@ class ExtractSettings:
     clearance: float
     visible_depth: float
     seam_width: float
+    seen_frames: int
+    seen_rings: int
     previews: int
 
 
@@ -138,6 +142,8 @@ def _validate(s: TemplateSettings) -> None:
         (0 <= s.grid.max_offset < 1, "grid.max_offset must be in [0, 1) cells"),
         (s.grid.hull_reach >= 0, "grid.hull_reach must be >= 0 metres"),
         (0 < s.grid.hull_vote <= 1, "grid.hull_vote must be in (0, 1]"),
+        (s.grid.hull_init_room >= 0, "grid.hull_init_room must be >= 0 (a share of the body's "
+                                     "volume)"),
         (s.grid.hull_dilate >= 0 and s.grid.hull_frames >= 1,
          "grid.hull_dilate must be >= 0 pixels and grid.hull_frames at least 1"),
         (s.refine.bone_set in BONE_SETS,
@@ -150,6 +156,8 @@ def _validate(s: TemplateSettings) -> None:
         (all(getattr(s.weights, f.name) >= 0 for f in dataclasses.fields(s.weights)),
          "loss weights must be non-negative"),
         (s.extract.clearance > 0, "extract.clearance must be positive"),
+        (s.extract.seen_frames >= 0 and s.extract.seen_rings >= 0,
+         "extract.seen_frames and extract.seen_rings must be >= 0"),
         (s.extract.cloth_components >= 0 and s.extract.body_components >= 0,
          "component counts must be >= 0 (0 derives them)"),
     ]

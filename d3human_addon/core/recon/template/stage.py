@@ -21,6 +21,7 @@ import torch
 from ...body.lbs import linear_blend_skinning, sparse_skin_weights
 from ...body.skin_transfer import transfer_skin_weights
 from ...errors import OptimizationError
+from ...geometry.mesh import signed_volume
 from ...geometry.sdf import MeshSDF
 from ...geometry.tetgrid import TetGrid, build_band_grid
 from ...render.shading import rasterize_mesh, vertex_normals
@@ -102,7 +103,7 @@ class TemplateStage(OptimizedStage):
         pad = band + g.hull_reach
         key = hashlib.sha256(np.ascontiguousarray(verts, np.float32).tobytes()
                              + faces.tobytes()).hexdigest()
-        grow, self.started_inside = None, 0
+        grow, self.started_inside, self.loose_share = None, 0, 0.0
         if g.hull_reach > 0:
             skin_idx, skin_w = sparse_skin_weights(weights, SKIN_TOP_K)
 
@@ -124,11 +125,12 @@ class TemplateStage(OptimizedStage):
             sdf[far] = torch.as_tensor(self.body_sdf(grid.verts[far].numpy(), band=pad),
                                        dtype=sdf.dtype)
             if g.hull_init and self._view_coverage() >= g.hull_init_coverage:
-                sdf = self._hull_start(grid, sdf, verts, skin_idx, skin_w)
+                sdf = self._hull_start(grid, sdf, band, verts, faces, skin_idx, skin_w)
             grid = TetGrid(grid.verts, grid.tets, grid.edges, grid.tet_edges, grid.cell, sdf)
         # How much room the masks added: vertices beyond every band tet's corners.
         self.grid_stats = {"tet_vertices": grid.num_verts, "tets": grid.num_tets,
                            "hull_vertices": int((grid.sdf > band).sum()),
+                           "loose_share": round(self.loose_share, 4),
                            "started_inside": self.started_inside}
         # Nearest body point, unsmoothed: the grid is a volume, not a surface to smooth over.
         skin = transfer_skin_weights(grid.verts, None, verts, faces, weights, smoothing=0)
@@ -152,20 +154,29 @@ class TemplateStage(OptimizedStage):
         root = self.refiner.bone_transforms(frames)[:, 0].detach().cpu()
         return view_coverage(root, self.targets.camera.world_to_camera.detach().cpu())
 
-    def _hull_start(self, grid, sdf: torch.Tensor, verts, skin_idx, skin_w) -> torch.Tensor:
+    def _hull_start(self, grid, sdf: torch.Tensor, band: float, verts, faces, skin_idx,
+                    skin_w) -> torch.Tensor:
         """The initial SDF with the masks' hull filled: grid vertices farther than
         `hull_init_clearance` from the body that the hull holds (undilated masks) start just
-        inside the surface, so loose clothing
-        starts where the silhouettes put it instead of growing out of the legs (which leaves
-        webbing between them that the masks cannot tell from the clothing in front)."""
+        inside the surface, so loose clothing starts where the silhouettes put it instead of
+        growing out of the legs (which leaves webbing between them that the masks cannot tell
+        from the clothing in front). Only for loose clothing: when the hull beyond the band
+        (a lattice cell per vertex) holds at least `hull_init_room` of the body model's volume
+        (`loose_share`); else `sdf` as it is."""
         from ...geometry.completion import boundary_vertices
 
         g = self.settings.grid
         outside = torch.nonzero(sdf > g.hull_init_clearance).reshape(-1)
         outside = outside[~boundary_vertices(grid)[outside]]
-        held = self._in_hull(grid.verts[outside].numpy(), verts, skin_idx, skin_w, dilate=0)
+        held = torch.from_numpy(self._in_hull(grid.verts[outside].numpy(), verts, skin_idx,
+                                              skin_w, dilate=0))
+        beyond_band = int((held & (sdf[outside] > band)).sum())
+        self.loose_share = beyond_band * g.cell ** 3 / max(float(signed_volume(verts, faces)),
+                                                           1e-9)
+        if self.loose_share < g.hull_init_room:
+            return sdf
         sdf = sdf.clone()
-        sdf[outside[torch.from_numpy(held)]] = -0.5 * g.cell
+        sdf[outside[held]] = -0.5 * g.cell
         self.started_inside = int(held.sum())
         return sdf
 
@@ -346,12 +357,30 @@ class TemplateStage(OptimizedStage):
         self.generator.set_state(state["generator"])
         torch.set_rng_state(state["torch_rng"])
 
+    @torch.no_grad()
+    def _face_views(self, surf, faces: torch.Tensor, batch: int = 4) -> np.ndarray:
+        """(F,) int64: in how many frames each of `faces` (of the surface `surf`) is the
+        nearest surface on some pixel of the person mask, posed with the refined motion."""
+        counts = torch.zeros(faces.shape[0], dtype=torch.int64)
+        for start in range(0, self.targets.frames, batch):
+            frames = torch.arange(start, min(start + batch, self.targets.frames),
+                                  device=self.device)
+            posed = linear_blend_skinning(surf.verts, surf.skin_w,
+                                          self.refiner.bone_transforms(frames), surf.skin_idx)
+            frags = rasterize_mesh(self.targets.camera[frames], posed, faces)
+            face = frags.rast[..., 3].long()  # face index + 1, 0 where nothing is hit
+            on_person = (face > 0) & self.targets.person_mask(frames).to(face.device)
+            for hit, keep in zip(face, on_person):
+                counts[torch.unique(hit[keep]).cpu() - 1] += 1
+        return counts.numpy()
+
     def finish(self, result_dir: Path, emit) -> None:
         """Extract the templates and write the result folder (outputs.py)."""
         result_dir = Path(result_dir)
         started = time.perf_counter()
         templates = extract_templates(self.field, self.grid, self._fitted_body(),
-                                      self.settings.extract, band=2 * self.settings.grid.margin)
+                                      self.settings.extract, band=2 * self.settings.grid.margin,
+                                      views=self._face_views)
         extract_s = time.perf_counter() - started
         write_start = time.perf_counter()
         _, rest_joints = self.body.canonical(self.refiner.shape())

@@ -1,6 +1,7 @@
 """Stage 1 end to end on a tiny synthetic sequence: accuracy a broken pipeline cannot reach,
 open clothing, watertight body, cancel/resume, events and failures."""
 
+import dataclasses
 import json
 import shutil
 
@@ -18,6 +19,7 @@ from d3human_addon.core.geometry.sdf import MeshSDF
 from d3human_addon.core.recon.job import Job
 from d3human_addon.core.tasks import Cancelled
 from d3human_addon.core.recon.request import make_job
+from d3human_addon.core.recon.template.extract import grow_faces
 from d3human_addon.core.recon.template.settings import load_settings
 from d3human_addon.core.recon.template.stage import TemplateStage
 
@@ -211,12 +213,29 @@ def test_hull_room_and_start_follow_the_masks(small_sequence, tmp_path):
     masks when the input motion poses it; with the start on (a turning sequence goes round),
     vertices outside the body start inside the surface; off, the grid is the plain band."""
     data = stage_input(small_sequence)
-    plain = TemplateStage(data, load_settings("quick", dict(SMALL, steps=1)), tmp_path)
-    room = {"hull_reach": 0.2, "hull_frames": 6}
+    plain = TemplateStage(data, load_settings("quick", dict(
+        SMALL, steps=1, grid=dict(SMALL["grid"], hull_reach=0.0))), tmp_path)
+    room = {"hull_reach": 0.2, "hull_frames": 6, "hull_init_clearance": 0.0}
     grown = TemplateStage(data, load_settings("quick", dict(
-        SMALL, steps=1, grid=dict(SMALL["grid"], **room))), tmp_path)
+        SMALL, steps=1, grid=dict(SMALL["grid"], hull_init=False, **room))), tmp_path)
     started = TemplateStage(data, load_settings("quick", dict(
-        SMALL, steps=1, grid=dict(SMALL["grid"], hull_init=True, **room))), tmp_path)
+        SMALL, steps=1, grid=dict(SMALL["grid"], hull_init=True, hull_init_room=0.0, **room))),
+        tmp_path)
+    # With the default gate, a tight outfit (shirt and shorts) starts from the band: its hull
+    # reaches beyond the band by a sliver only.
+    gated = TemplateStage(data, load_settings("quick", dict(
+        SMALL, steps=1, grid=dict(SMALL["grid"], hull_init=True, hull_frames=6))), tmp_path)
+    assert gated.grid_stats["started_inside"] == 0 and gated.loose_share < 0.01
+    # Masks that stand 10 px (about 25 cm at 80 px) beyond the figure, as a wide skirt would,
+    # open the gate.
+    wide = stage_input(small_sequence)
+    targets = wide.targets(SMALL["resolution"])
+    wider = torch.nn.functional.max_pool2d(targets.person_u8[:, None].float(), 21, 1, 10)
+    wide._targets = (SMALL["resolution"], dataclasses.replace(
+        targets, person_u8=wider[:, 0].to(targets.person_u8.dtype)))
+    loose = TemplateStage(wide, load_settings("quick", dict(
+        SMALL, steps=1, grid=dict(SMALL["grid"], hull_init=True, hull_frames=6))), tmp_path)
+    assert loose.loose_share > 0.1 and loose.grid_stats["started_inside"] > 0
     assert plain.grid_stats["hull_vertices"] == 0 and plain.grid_stats["started_inside"] == 0
     assert grown.grid_stats["tet_vertices"] > plain.grid_stats["tet_vertices"]
     assert started.grid_stats["started_inside"] > 0
@@ -280,3 +299,32 @@ def test_long_clip_template_frames_then_motion_steps_over_every_frame(small_sequ
     torch.testing.assert_close(stage.field.sdf.detach(), sdf)
     assert float((stage.refiner.rotation_residual(unseen).detach() - residual).abs().max()) > 1e-3
     assert mask_error(unseen) < 0.9 * before, (mask_error(unseen), before)
+
+
+def test_face_views_count_the_frames_that_see_a_face_on_the_person(small_sequence):
+    """A face turned away from the camera in every frame is never seen (on a closed surface
+    something nearer covers it); most of a turning figure is seen; off the person masks
+    nothing is."""
+    stage = TemplateStage(stage_input(small_sequence), load_settings("quick", dict(SMALL,
+                                                                                   steps=1)))
+    surf = stage.field.surface()
+    faces = surf.faces
+    counts = stage._face_views(surf, faces)
+    frames = torch.arange(stage.targets.frames)
+    posed = linear_blend_skinning(surf.verts, surf.skin_w, stage.refiner.bone_transforms(frames),
+                                  surf.skin_idx).detach()
+    a, b, c = (posed[:, faces[:, k]] for k in range(3))
+    normal = torch.linalg.cross(b - a, c - a)
+    centre = torch.linalg.inv(stage.targets.camera.world_to_camera)[:, None, :3, 3]
+    facing = ((centre - a) * normal).sum(-1) > 0  # (N, F): front-facing in that frame
+    assert counts.shape == (len(faces),) and counts.max() <= stage.targets.frames
+    assert (counts[~facing.any(0).numpy()] == 0).all()
+    assert (counts <= facing.sum(0).numpy()).all()
+    # At 80 px most faces are smaller than a pixel; grown by two rings the seen faces cover
+    # most of the figure.
+    area = torch.linalg.cross(b[0] - a[0], c[0] - a[0]).norm(dim=-1).numpy()
+    seen = grow_faces(faces.numpy(), counts > 0, 2)
+    assert area[seen].sum() > 0.7 * area.sum(), area[seen].sum() / area.sum()
+    stage.targets = dataclasses.replace(stage.targets,
+                                        person_u8=torch.zeros_like(stage.targets.person_u8))
+    assert not stage._face_views(surf, faces).any()
