@@ -72,7 +72,8 @@ from d3human_addon.core.io.ply import read_mesh  # noqa: E402
 from d3human_addon.core.io.result import (FRAMES_DIR, available_frames,  # noqa: E402
                                           frame_mesh_path)
 from d3human_addon.core.recon.request import ReconstructRequest, make_job  # noqa: E402
-from d3human_addon.core.recon.shared.reports import plot_series, write_png  # noqa: E402
+from d3human_addon.core.io.layout import write_rgb_png  # noqa: E402
+from d3human_addon.core.recon.shared.reports import plot_series  # noqa: E402
 from d3human_addon.core.synth.registry import (APPEARANCES, MOTIONS,  # noqa: E402
                                                GARMENTS as SYNTH_GARMENTS)
 from sequences import GARMENTS, synth_seconds, synth_sequence  # noqa: E402  (bench/'s folder)
@@ -184,7 +185,7 @@ def run_one(args, work: Path, tier: str, garment: str, seed: int) -> dict:
     inside, hit, low, total = penetration(full)
     loops = len(boundary_loops(read_mesh(frame_mesh_path(full / FRAMES_DIR, "cloth", 0))[1]))
     plot = work / "previews" / f"cd_{tier}_{garment}_s{seed}{variant}.png"
-    write_png(plot, plot_series({
+    write_rgb_png(plot, plot_series({
         "full all": [f["cd_mm"]["all"] for f in b["per_frame"]],
         "full cloth": [f["cd_mm"]["cloth"] for f in b["per_frame"]],
         "full body": [f["cd_mm"]["body"] for f in b["per_frame"]],
