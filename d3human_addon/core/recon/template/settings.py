@@ -29,8 +29,9 @@ class GridSettings:
     the person masks add beyond the margin (hull.py): reach in metres (0: none), vote a share
     of frames, dilate in pixels at the working resolution, frames at most this many;
     hull_init: the SDF starts with the hull filled where the camera went round the person by
-    at least hull_init_coverage degrees and the hull beyond the band holds at least hull_init_room of the body
-    model's volume (loose clothing), beyond hull_init_clearance metres of the body."""
+    at least hull_init_coverage degrees and the hull beyond the band holds at least
+    hull_init_room of the body model's volume (loose clothing), beyond hull_init_clearance
+    metres of the body."""
 
     cell: float
     margin: float
