@@ -67,10 +67,12 @@ class DetailWeights:
 @dataclass(frozen=True)
 class CollisionSettings:
     """epsilon: wanted clearance of the clothing outside the body; resolve: clearance the
-    final exact pass enforces (0: off). Metres."""
+    final exact pass enforces (0: off). Metres. push_body: the collision term moves the body
+    as well as the clothing (off: the clothing alone makes the room)."""
 
     epsilon: float
     resolve: float
+    push_body: bool
 
 
 @dataclass(frozen=True)
@@ -93,7 +95,9 @@ class DetailRefineSettings:
 
 @dataclass(frozen=True)
 class DetailSettings:
-    """Everything stage 2 needs. resolution 0 means the template stage's."""
+    """Everything stage 2 needs. resolution 0 means the template stage's; hold_without_normals:
+    on a sequence without normal maps, no motion refinement and no collision push on the
+    body (stage.DetailStage)."""
 
     profile: str
     seed: int
@@ -101,6 +105,7 @@ class DetailSettings:
     frames_per_step: int
     steps: int
     previews: int
+    hold_without_normals: bool
     network: NetworkSettings
     optim: DetailOptimSettings
     weights: DetailWeights

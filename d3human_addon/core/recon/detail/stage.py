@@ -101,10 +101,18 @@ class DetailStage(OptimizedStage):
         self.body_topo = D.MeshTopology.of(self.scene.body_verts, self.scene.body_faces)
         self.motion = load_motion(result.motion_path)
         params = self.body.params_from_motion(self.motion, str(result.motion_path))
-        self.refining = s.refine.pose or s.refine.translation
+        # Without normal maps the images are those stage 1 fitted its motion to, and none
+        # sees the body under the clothing: both stay as stage 1 left them.
+        holding = s.hold_without_normals and not self.targets.has_normals
+        if holding:
+            self.warnings.append("detail: no normals/, so stage 1's motion and hidden body are "
+                                 "kept (detail.hold_without_normals)")
+        self.refining = (s.refine.pose or s.refine.translation) and not holding
+        self.push_body = s.collision.push_body and not holding
         self.refiner = MotionRefiner(self.body, params,
                                      refined_bones(self.body, template.refine),
-                                     s.refine.pose, s.refine.translation, False,
+                                     s.refine.pose and self.refining,
+                                     s.refine.translation and self.refining, False,
                                      knot_spacing(template.refine.knots_per_second,
                                                   self.seq.fps))
         # The stage-1 motion: the "template" rows of the comparisons.
@@ -261,6 +269,8 @@ class DetailStage(OptimizedStage):
             terms["rgb"] = L.rgb_loss(images["albedo"], t["image"], covered & (person > 0.5))
         if w.collision > 0:
             body_n = images["world_normals"][:, :self.scene.num_body]
+            if not self.push_body:
+                body, body_n = body.detach(), body_n.detach()
             d = D.collision_distance(cloth, body, body_n)
             terms["collision"] = D.collision_loss(d, self.settings.collision.epsilon)
         if w.normal_consistency > 0:

@@ -167,6 +167,47 @@ def test_collision_removes_injected_penetrations(stage1, small_sequence, tmp_pat
     assert _inside_count(folder, stage.targets.frames) == 0
 
 
+@pytest.mark.parametrize("push_body, normals", [(False, True), (True, True), (True, False)])
+def test_collision_moves_the_body_only_when_asked_and_seen(stage1, sequence_copy, tmp_path,
+                                                           push_body, normals):
+    """No image sees the body under the clothing: the collision term moves it only when asked
+    and when normal maps pin the clothing; without normals the motion is not refined either."""
+    if not normals:
+        shutil.rmtree(sequence_copy / "normals")
+    body_v, body_f = read_mesh(stage1 / "template" / "body.ply")
+    sdf = MeshSDF(body_v, body_f)
+    folder = _copy_with_cloth(stage1, tmp_path / "r",      # every clothing vertex on the skin
+                              lambda v, mesh: sdf.proximity.query(v).point - v)
+    only = {k: 0.0 for k in ("perceptual", "normal", "mask", "rgb", "normal_consistency",
+                             "laplacian", "stretch", "pose_prior", "pose_smoothness")}
+    overrides = {"steps": 8, "weights": only, "optim": {"warmup_steps": 0},
+                 "collision": {"push_body": push_body}}
+    stage = DetailStage(folder, stage_input(sequence_copy),
+                        load_detail_settings("quick", overrides))
+    assert stage.refining == normals
+    assert any(p.requires_grad for p in stage.refiner.rotation_parameters()) == normals
+    frames = torch.arange(stage.targets.frames)
+    with torch.no_grad():
+        cloth_before, body_before = (o.clone() for o in stage.model.offsets(frames))
+        motion_before = stage.refiner.all_bone_transforms().clone()
+    for i in range(stage.total_steps):
+        stage.step(i)
+    with torch.no_grad():
+        cloth_after, body_after = stage.model.offsets(frames)
+        motion_moved = float((stage.refiner.all_bone_transforms() - motion_before).abs().max())
+    assert (cloth_after - cloth_before).norm(dim=-1).max() > 1e-4
+    body_moved = float((body_after - body_before).norm(dim=-1).max())
+    if push_body and normals:
+        assert body_moved > 1e-4
+    else:
+        assert body_moved == 0.0
+    if not normals:
+        assert motion_moved == 0.0
+        overrides["hold_without_normals"] = False
+        assert DetailStage(folder, stage_input(sequence_copy),
+                           load_detail_settings("quick", overrides)).refining
+
+
 def test_detail_is_deterministic_and_resumes_from_a_checkpoint(stage1, small_sequence,
                                                                tmp_path):
     folder = tmp_path / "r"
