@@ -64,8 +64,7 @@ class OptimSettings:
 
 @dataclass(frozen=True)
 class LossWeights:
-    """Weight of each loss term in the total (0 switches a term off); `pose_prior_loose`
-    replaces `pose_prior` when the loose-clothing start is taken (grid.hull_init_room)."""
+    """Weight of each loss term in the total (0 switches a term off)."""
 
     mask: float
     rgb: float
@@ -77,7 +76,6 @@ class LossWeights:
     hole_epsilon: float
     hole_opening_margin: float
     pose_prior: float
-    pose_prior_loose: float
 
 
 @dataclass(frozen=True)

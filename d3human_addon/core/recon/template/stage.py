@@ -11,7 +11,6 @@ completed body and writes the result folder (see extract.py and outputs.py).
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import time
 from pathlib import Path
@@ -84,11 +83,6 @@ class TemplateStage(OptimizedStage):
                                               settings.frames_per_step, settings.seed)
         self._held_surface = None
         self.grid, skin = self._build_grid(params["shape"])
-        # Loose clothing hides the outline of the legs and hips: there the prior keeps the
-        # motion the silhouettes cannot see; elsewhere the images decide it.
-        w = settings.weights
-        self.weights = dataclasses.replace(
-            w, pose_prior=w.pose_prior_loose if self.started_inside else w.pose_prior)
         self.field = ClothedField(self.grid, skin, settings.grid.max_offset,
                                   settings.optim.hmsdf_clamp).to(self.device)
         self.gradient_op = L.tet_gradient_operator(self.grid)
@@ -293,7 +287,8 @@ class TemplateStage(OptimizedStage):
                                       surf.skin_idx)
         images = self._render(surf, posed, frames)
         terms = self._losses(surf, images, frames, index, field_terms)
-        total = sum(getattr(self.weights, k) * v for k, v in terms.items())
+        w = self.settings.weights
+        total = sum(getattr(w, k) * v for k, v in terms.items())
         return self._take_step(total, terms, started)
 
     def _render(self, surf, posed: torch.Tensor, frames: torch.Tensor) -> dict:
@@ -316,7 +311,7 @@ class TemplateStage(OptimizedStage):
                 field_terms: bool = True) -> dict:
         """The step's loss terms; without `field_terms` only those of the images and the
         motion prior (the field's own regularisers are constant under a held template)."""
-        w, o = self.weights, self.settings.optim
+        w, o = self.settings.weights, self.settings.optim
         f = frames.to(self.device)
         t = self.targets.batch(f)
         person = t["person"]

@@ -236,12 +236,6 @@ def test_hull_room_and_start_follow_the_masks(small_sequence, tmp_path):
     loose = TemplateStage(wide, load_settings("quick", dict(
         SMALL, steps=1, grid=dict(SMALL["grid"], hull_init=True, hull_frames=6))), tmp_path)
     assert loose.loose_share > 0.1 and loose.grid_stats["started_inside"] > 0
-    # The loose outfit's silhouettes hide the legs: its motion keeps the prior; the tight one's
-    # does not need it.
-    weights = loose.settings.weights
-    assert weights.pose_prior_loose > 0 and weights.pose_prior != weights.pose_prior_loose
-    assert loose.weights.pose_prior == weights.pose_prior_loose
-    assert gated.weights.pose_prior == weights.pose_prior
     assert plain.grid_stats["hull_vertices"] == 0 and plain.grid_stats["started_inside"] == 0
     assert grown.grid_stats["tet_vertices"] > plain.grid_stats["tet_vertices"]
     assert started.grid_stats["started_inside"] > 0
