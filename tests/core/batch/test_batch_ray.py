@@ -148,7 +148,8 @@ def test_failed_sequence_is_reported_and_finished_ones_are_skipped(
     for name in ("anna", "bob"):
         row = rows[name]
         assert (row["status"], row["device"], row["error"]) == ("done", "cpu", ""), row
-        assert 0 < float(row["wall_s"]) < 300
+        # A wall time in seconds, not a speed bound (a busy machine takes minutes).
+        assert 0 < float(row["wall_s"]) < 3600
         assert 0 < float(row["cd_all_mm"]) < 100  # ground truth exists: scored
         assert is_finished(out / name, STAGES)
         assert (out / name / "frames" / "cloth_000005.ply").is_file()
