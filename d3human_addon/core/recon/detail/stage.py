@@ -107,12 +107,12 @@ class DetailStage(OptimizedStage):
         if holding:
             self.warnings.append("detail: no normals/, so stage 1's motion and hidden body are "
                                  "kept (detail.hold_without_normals)")
-        self.refining = (s.refine.pose or s.refine.translation) and not holding
+        pose, translation = (s.refine.pose and not holding), (s.refine.translation and not holding)
+        self.refining = pose or translation
         self.push_body = s.collision.push_body and not holding
         self.refiner = MotionRefiner(self.body, params,
                                      refined_bones(self.body, template.refine),
-                                     s.refine.pose and self.refining,
-                                     s.refine.translation and self.refining, False,
+                                     pose, translation, False,
                                      knot_spacing(template.refine.knots_per_second,
                                                   self.seq.fps))
         # The stage-1 motion: the "template" rows of the comparisons.
