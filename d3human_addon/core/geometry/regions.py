@@ -191,3 +191,71 @@ def aggregate_regions(verts, faces, face_labels, expected: dict[int, int],
     if as_torch:
         return torch.as_tensor(labels, dtype=face_labels.dtype, device=face_labels.device)
     return labels
+
+
+def stray_openings(verts, faces, face_labels, label: int, other: int,
+                   max_perimeter: float) -> list[np.ndarray]:
+    """Openings of the `label` part that are defects, not where the part ends.
+
+    On a closed labelled surface each boundary loop of the `label` faces borders one
+    connected part of the `other` label. A garment ends at each body part once (a sleeve at
+    the hand, the collar at the head); a body part met through several loops reaches the
+    garment's outside through tunnels (the legs under a skirt, through the gaps left where
+    the skirt touches them). Per `other` part, every loop but its longest is stray when its
+    perimeter is at most `max_perimeter` metres; a loop that passes a vertex twice or touches
+    another loop is never stray (filling it would pinch the surface).
+
+    Args:
+        verts: (V, 3) float array, metres; faces: (F, 3) int array of a closed surface.
+        face_labels: (F,) int array; label, other: the two labels (e.g. CLOTH, BODY).
+    Returns:
+        the stray loops as `boundary_loops` gives them for faces[face_labels == label].
+    """
+    faces = faces_to_numpy(faces)
+    verts = np.asarray(verts, dtype=np.float64)
+    labels = np.asarray(face_labels)
+    loops = boundary_loops(faces[labels == label])
+    if not loops:
+        return []
+    count, comp = connected_components(faces, labels == other)
+    # The `other` face across each loop's first edge names the part the loop borders.
+    a, b = face_edges(faces[labels == other])
+    n = np.int64(len(verts))
+    keys = np.minimum(a, b) * n + np.maximum(a, b)
+    owner = np.repeat(comp[labels == other], 3)
+    order = np.argsort(keys.reshape(-1), kind="stable")
+    sorted_keys = keys.reshape(-1)[order]
+    lengths, parts = [], []
+    for loop in loops:
+        first = min(loop[0], loop[1]) * n + max(loop[0], loop[1])
+        at = np.searchsorted(sorted_keys, first)
+        parts.append(owner[order[at]] if at < len(sorted_keys) and sorted_keys[at] == first
+                     else -1)
+        lengths.append(np.linalg.norm(verts[loop] - verts[np.roll(loop, -1)], axis=1).sum())
+    uses = np.bincount(np.concatenate(loops), minlength=len(verts))
+    longest = {}
+    for i, part in enumerate(parts):
+        if part >= 0 and (part not in longest or lengths[i] > lengths[longest[part]]):
+            longest[part] = i
+    return [loop for i, loop in enumerate(loops)
+            if parts[i] >= 0 and longest[parts[i]] != i and lengths[i] <= max_perimeter
+            and uses[loop].max() == 1]
+
+
+def fill_loops(verts: np.ndarray, faces: np.ndarray, loops: list[np.ndarray]
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Close each boundary loop (as `boundary_loops` gives it, in `faces`' indices) with a
+    fan around a new vertex at the loop's centroid, wound like the faces around it.
+
+    Returns:
+        verts (V + len(loops), 3) and faces (F + sum of loop lengths, 3), same dtypes.
+    """
+    if not loops:
+        return verts, faces
+    centres = np.stack([verts[loop].mean(0) for loop in loops]).astype(verts.dtype)
+    centre_ids = len(verts) + np.arange(len(loops))
+    # A loop runs along its faces' edges (a -> b), so the fan takes them as b -> a.
+    fans = [np.stack([np.roll(loop, -1), loop, np.full(len(loop), c)], 1)
+            for loop, c in zip(loops, centre_ids)]
+    return (np.concatenate([verts, centres]),
+            np.concatenate([faces, np.concatenate(fans).astype(faces.dtype)]))

@@ -7,8 +7,10 @@ import trimesh
 
 from d3human_addon.core.errors import InputError
 from d3human_addon.core.geometry.hmsdf import BODY, CLOTH, split_by_hmsdf
+from d3human_addon.core.geometry.mesh import (
+    is_consistently_oriented, is_manifold, is_watertight, signed_volume)
 from d3human_addon.core.geometry.regions import (
-    aggregate_regions, boundary_loops, connected_components)
+    aggregate_regions, boundary_loops, connected_components, fill_loops, stray_openings)
 
 
 def icosphere(subdivisions=4):
@@ -117,3 +119,55 @@ def test_bad_inputs():
         aggregate_regions(v, f, labels, {BODY: 2, CLOTH: 1}, size="volume")
     with pytest.raises(InputError, match="faces"):
         connected_components(np.zeros((3, 4), np.int64))
+
+
+def latitude_labels(verts, faces, body_bands):
+    """CLOTH everywhere but where a face's centre lies in one of `body_bands` ((lo, hi)
+    degrees from the +Z pole): BODY."""
+    centres = verts[faces].mean(1)
+    polar = np.degrees(np.arccos(centres[:, 2] / np.linalg.norm(centres, axis=1)))
+    labels = np.full(len(faces), CLOTH)
+    for lo, hi in body_bands:
+        labels[(polar >= lo) & (polar < hi)] = BODY
+    return labels
+
+
+def loop_polar(verts, loop):
+    p = verts[loop]
+    return float(np.degrees(np.arccos(p[:, 2] / np.linalg.norm(p, axis=1))).mean())
+
+
+def test_a_body_part_met_twice_makes_its_shorter_loop_stray():
+    """A 0.1 m sphere: a body band between 10 and 50 degrees from the pole (a part the
+    garment meets at two loops, about 11 and 48 cm round: the longer is where the garment
+    ends, the shorter a tunnel's mouth) and a body cap below 150 degrees (a part met once,
+    31 cm round: a hand in its sleeve, never stray however short)."""
+    verts, faces = icosphere(5)
+    verts = verts * 0.1
+    labels = latitude_labels(verts, faces, [(10, 50), (150, 181)])
+    stray = stray_openings(verts, faces, labels, CLOTH, BODY, max_perimeter=0.2)
+    assert len(stray) == 1 and abs(loop_polar(verts, stray[0]) - 10) < 3
+    assert stray_openings(verts, faces, labels, CLOTH, BODY, max_perimeter=0.05) == []
+    # The cap alone is met once: nothing is stray, even with a generous bound.
+    alone = latitude_labels(verts, faces, [(150, 181)])
+    assert stray_openings(verts, faces, alone, CLOTH, BODY, max_perimeter=1.0) == []
+
+
+def test_filled_loops_close_the_surface_wound_like_it():
+    verts, faces = icosphere(4)
+    labels = latitude_labels(verts, faces, [(0, 20), (160, 181)])
+    cloth = faces[labels == CLOTH]
+    loops = boundary_loops(cloth)
+    assert len(loops) == 2
+    filled_v, filled_f = fill_loops(verts, cloth, loops)
+    assert len(filled_v) == len(verts) + 2
+    assert is_watertight(filled_f) and is_consistently_oriented(filled_f)
+    assert is_manifold(filled_f)
+    # Two flat caps cut off a unit sphere: the volume lost is that of the two segments.
+    height = 1 - np.cos(np.radians(20))
+    segment = np.pi * height ** 2 * (3 - height) / 3
+    assert signed_volume(filled_v, filled_f) == pytest.approx(4 / 3 * np.pi - 2 * segment,
+                                                              rel=0.02)
+    # One loop filled, one left open.
+    one_v, one_f = fill_loops(verts, cloth, loops[:1])
+    assert len(boundary_loops(one_f)) == 1 and is_manifold(one_f, allow_boundary=True)

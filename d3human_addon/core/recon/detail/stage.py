@@ -103,18 +103,17 @@ class DetailStage(OptimizedStage):
         params = self.body.params_from_motion(self.motion, str(result.motion_path))
         # Without normal maps the images are those stage 1 fitted its motion to, and none
         # sees the body under the clothing: both stay as stage 1 left them.
-        holding = s.hold_without_normals and not self.targets.has_normals
-        if holding:
-            self.warnings.append("detail: no normals/, so stage 1's motion and hidden body are "
-                                 "kept (detail.hold_without_normals)")
-        pose, translation = (s.refine.pose and not holding), (s.refine.translation and not holding)
+        self.holding = s.hold_without_normals and not self.targets.has_normals
+        pose = s.refine.pose and not self.holding
+        translation = s.refine.translation and not self.holding
         self.refining = pose or translation
-        self.push_body = s.collision.push_body and not holding
+        self.push_body = s.collision.push_body and not self.holding
         self.refiner = MotionRefiner(self.body, params,
                                      refined_bones(self.body, template.refine),
                                      pose, translation, False,
                                      knot_spacing(template.refine.knots_per_second,
-                                                  self.seq.fps))
+                                                  self.seq.fps),
+                                     template.refine.frame_prior)
         # The stage-1 motion: the "template" rows of the comparisons.
         self.base_transforms = self.refiner.all_bone_transforms()
         n = s.network
@@ -153,7 +152,9 @@ class DetailStage(OptimizedStage):
         if not t.has_normals:
             self.normal_loss = None
             self.warnings.append("detail: the sequence has no normals/; the perceptual and "
-                                 "normal terms are off")
+                                 "normal terms are off" + (
+                                     ", and stage 1's motion and hidden body are kept "
+                                     "(detail.hold_without_normals)" if self.holding else ""))
             return
         found = find_mobilenet_weights(user_path)
         if found.path is None:

@@ -90,6 +90,8 @@ class MotionRefiner(torch.nn.Module):
         refine_pose, refine_translation, refine_shape: which residuals are learnable (the
             others stay zero and get no gradient).
         knot_spacing: frames between the spline's control points; 0: per-frame only.
+        frame_prior: how much of `prior` the frame-to-frame part of the residuals pays
+            (1: all of it, like the clip's mean; 0: only the mean is held).
     Attributes:
         rotation: (N, K, 3) float32 radians, K = 1 + len(bones), root first (with a
             spline: the per-frame part divided by FREE_SCALE).
@@ -101,9 +103,11 @@ class MotionRefiner(torch.nn.Module):
 
     def __init__(self, body: BodyModel, params: dict, bones: tuple[str, ...],
                  refine_pose: bool = True, refine_translation: bool = True,
-                 refine_shape: bool = False, knot_spacing: float = 0.0):
+                 refine_shape: bool = False, knot_spacing: float = 0.0,
+                 frame_prior: float = 1.0):
         super().__init__()
         self.body = body
+        self.frame_prior = float(frame_prior)
         self.base_shape = params["shape"].detach().float()
         self.base_pose = params["pose"].detach().float()
         self.base_translation = params["translation"].detach().float()
@@ -204,15 +208,22 @@ class MotionRefiner(torch.nn.Module):
         """Gaussian prior on the residuals, in units of typical estimator errors
         (ROTATION_SIGMA radians, TRANSLATION_SIGMA metres, SHAPE_SIGMA): keeps the degrees of
         freedom the images do not see where the estimator put them. With a spline, the
-        per-frame parts pay FREE_PRIOR times more on top."""
+        per-frame parts pay FREE_PRIOR times more on top.
+
+        The mean square over frames is the square of the clip's mean plus the spread around
+        it; the spread pays `frame_prior` times its share. What all frames share (the root's
+        depth along the camera ray, which one camera hardly tells from the body's size) is
+        where the images say least, and frame-to-frame error is what they see best."""
         every = torch.arange(self.frames, device=self.base_pose.device)
-        prior = ((self.rotation_residual(every) / ROTATION_SIGMA) ** 2).mean() \
-            + ((self.translation_residual(every) / TRANSLATION_SIGMA) ** 2).mean() \
+        shared, spread = zip(*(_mean_and_spread(residual / sigma) for residual, sigma in
+                               ((self.rotation_residual(every), ROTATION_SIGMA),
+                                (self.translation_residual(every), TRANSLATION_SIGMA))))
+        prior = sum(shared) + self.frame_prior * sum(spread) \
             + ((self.shape_delta / SHAPE_SIGMA) ** 2).mean()
         if self.basis is not None:
             free = FREE_SCALE ** 2 * (((self.rotation / ROTATION_SIGMA) ** 2).mean()
                                       + ((self.translation / TRANSLATION_SIGMA) ** 2).mean())
-            prior = prior + FREE_PRIOR * free
+            prior = prior + self.frame_prior * FREE_PRIOR * free
         return prior
 
     def smoothness(self, rotation_sigma: float, translation_sigma: float) -> torch.Tensor:
@@ -267,6 +278,13 @@ class MotionRefiner(torch.nn.Module):
         """(N, J, 4, 4) float32 bone transforms of every frame, detached."""
         return self.bone_transforms(torch.arange(self.frames,
                                                  device=self.base_pose.device)).detach()
+
+
+def _mean_and_spread(values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The two parts of `(values ** 2).mean()` over frames (dim 0): the clip mean's square
+    and the squared spread around it, each averaged over the other dims."""
+    mean = values.mean(0)
+    return (mean ** 2).mean(), ((values - mean) ** 2).mean()
 
 
 def write_motion(result_dir: Path, body_model: str, arrays: dict,

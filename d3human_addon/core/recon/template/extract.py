@@ -17,7 +17,8 @@ from ...errors import OptimizationError
 from ...geometry.completion import complete_body, push_outside
 from ...geometry.hmsdf import BODY, CLOTH, split_by_hmsdf
 from ...geometry.mesh import face_adjacency, face_areas, is_manifold, is_watertight
-from ...geometry.regions import aggregate_regions, boundary_loops, connected_components
+from ...geometry.regions import (aggregate_regions, boundary_loops, connected_components,
+                                 fill_loops, stray_openings)
 from ...geometry.sdf import MeshSDF
 from ...geometry.tetgrid import TetGrid
 from .field import ClothedField
@@ -149,8 +150,13 @@ def extract_templates(field: ClothedField, grid: TetGrid, body: FittedBody,
         if not (labels == CLOTH).any():
             raise OptimizationError("no clothing was reconstructed: the clothing labels "
                                     "(mask value 2) never won over the body labels")
-        cloth_v, cloth_f, _ = split.cloth(torch.from_numpy(labels))
+        cloth_v, cloth_f, cloth_idx = split.cloth(torch.from_numpy(labels))
         cloth_v, cloth_f = cloth_v.cpu().numpy(), cloth_f.cpu().numpy()
+        stray = stray_openings(verts, faces, labels, CLOTH, BODY, ex.fill_holes) \
+            if ex.fill_holes > 0 else []
+        in_cloth = np.full(len(verts), -1, dtype=np.int64)
+        in_cloth[cloth_idx.cpu().numpy()] = np.arange(len(cloth_idx))
+        cloth_v, cloth_f = fill_loops(cloth_v, cloth_f, [in_cloth[loop] for loop in stray])
         seen = None
         if views is not None and ex.seen_frames > 0:
             counts = views(surf, faces_kept)[split.face_parent.cpu().numpy()]
@@ -170,6 +176,7 @@ def extract_templates(field: ClothedField, grid: TetGrid, body: FittedBody,
                   "pushed_out_of_body": pushed,
                   "largest_push_mm": round(1000.0 * largest_push, 2),
                   "boundary_loops": len(boundary_loops(cloth_f)),
+                  "filled_holes": len(stray),
                   "manifold": bool(is_manifold(cloth_f, allow_boundary=True))},
         "body": {"verts": int(len(done.verts)), "faces": int(len(done.faces)),
                  "unseen_faces": 0 if seen is None else int((~seen & (labels != CLOTH)).sum()),

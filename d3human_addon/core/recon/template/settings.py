@@ -86,6 +86,7 @@ class RefineSettings:
     translation: bool
     shape: bool
     knots_per_second: float
+    frame_prior: float
     bone_set: str
     anny_bones: tuple[str, ...]
     smpl_bones: tuple[str, ...]
@@ -104,6 +105,7 @@ class ExtractSettings:
     seam_width: float
     seen_frames: int
     seen_rings: int
+    fill_holes: float
     previews: int
 
 
@@ -151,6 +153,7 @@ def _validate(s: TemplateSettings) -> None:
          f"refine.bone_set must be one of {', '.join(BONE_SETS)}"),
         (s.refine.knots_per_second >= 0,
          "refine.knots_per_second must be >= 0 (0: per-frame residuals only)"),
+        (0 <= s.refine.frame_prior <= 1, "refine.frame_prior must be in [0, 1]"),
         (0 < s.optim.lr_decay <= 1, "optim.lr_decay must be in (0, 1]"),
         (s.optim.hmsdf_clamp > 0, "optim.hmsdf_clamp must be positive"),
         (0 <= s.optim.hmsdf_start < 1, "optim.hmsdf_start must be in [0, 1)"),
@@ -159,6 +162,7 @@ def _validate(s: TemplateSettings) -> None:
         (s.extract.clearance > 0, "extract.clearance must be positive"),
         (s.extract.seen_frames >= 0 and s.extract.seen_rings >= 0,
          "extract.seen_frames and extract.seen_rings must be >= 0"),
+        (s.extract.fill_holes >= 0, "extract.fill_holes must be >= 0 metres (0: none)"),
         (s.extract.cloth_components >= 0 and s.extract.body_components >= 0,
          "component counts must be >= 0 (0 derives them)"),
     ]

@@ -76,7 +76,8 @@ class TemplateStage(OptimizedStage):
         refine = settings.refine
         self.refiner = MotionRefiner(self.body, params, refined_bones(self.body, refine),
                                      refine.pose, refine.translation, refine.shape,
-                                     knot_spacing(refine.knots_per_second, self.seq.fps))
+                                     knot_spacing(refine.knots_per_second, self.seq.fps),
+                                     refine.frame_prior)
         self._check_masks_and_camera()
         self.template_frames = self._choose_template_frames()
         self.motion_schedule = frame_schedule(self.targets.frames, settings.motion_steps,

@@ -203,6 +203,9 @@ def test_collision_moves_the_body_only_when_asked_and_seen(stage1, sequence_copy
         assert body_moved == 0.0
     if not normals:
         assert motion_moved == 0.0
+        # One warning names the missing normals/ and what the stage holds because of it.
+        said = [w for w in stage.warnings if "normals/" in w]
+        assert len(said) == 1 and "hold_without_normals" in said[0]
         overrides["hold_without_normals"] = False
         assert DetailStage(folder, stage_input(sequence_copy),
                            load_detail_settings("quick", overrides)).refining

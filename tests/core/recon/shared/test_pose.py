@@ -9,7 +9,8 @@ from d3human_addon.core.body.lbs import linear_blend_skinning, sparse_skin_weigh
 from d3human_addon.core.body.rotations import axis_angle_to_matrix
 from d3human_addon.core.body.smpl_backend import SMPLBody
 from d3human_addon.core.errors import ConfigError
-from d3human_addon.core.recon.shared.pose import MotionRefiner
+from d3human_addon.core.recon.shared.pose import (FREE_PRIOR, FREE_SCALE, TRANSLATION_SIGMA,
+                                              MotionRefiner)
 from tests.core.body.body_reference import make_smpl_arrays
 
 
@@ -231,3 +232,25 @@ def test_body_bone_set_is_found_from_the_hierarchy(anny):
                    for n in body), body
     weights = anny.skinning_weights().detach().sum(0)
     assert all(weights[anny.bone_names.index(n)] > 0 for n in body)
+
+
+@pytest.mark.parametrize("spacing", [0.0, 2.0])
+def test_the_prior_holds_the_clip_mean_and_charges_the_spread_by_frame_prior(anny, spacing):
+    """Residuals with a clip mean m and a spread s around it cost (m^2 + frame_prior s^2)
+    per component, in units of the sigmas; frame_prior 1 is the plain mean square."""
+    frames = 6
+    depth = torch.tensor([0.03, -0.01, 0.02, 0.0, -0.02, 0.04])        # metres, mean 0.01
+    costs = {}
+    for share in (1.0, 0.25, 0.0):
+        refiner = MotionRefiner(anny, motion(anny, frames), ("upperarm01.L",),
+                                knot_spacing=spacing, frame_prior=share)
+        with torch.no_grad():
+            # Only the per-frame part (stored divided by FREE_SCALE under a spline).
+            refiner.translation[:, 1] = depth / (FREE_SCALE if spacing else 1.0)
+        costs[share] = float(refiner.prior().detach())
+    mean_square = float((depth / TRANSLATION_SIGMA).pow(2).mean()) / 3      # 3 components
+    mean, spread = 1.0 / 3, mean_square - 1.0 / 3        # (0.01 / sigma)^2 / 3 components
+    free = FREE_PRIOR * mean_square if spacing else 0.0  # the per-frame part's own price
+    assert costs[1.0] == pytest.approx(mean_square + free, rel=1e-5)
+    assert costs[0.25] == pytest.approx(mean + 0.25 * (spread + free), rel=1e-5)
+    assert costs[0.0] == pytest.approx(mean, rel=1e-5)
