@@ -97,7 +97,8 @@ class DetailRefineSettings:
 class DetailSettings:
     """Everything stage 2 needs. resolution 0 means the template stage's; hold_without_normals:
     on a sequence without normal maps, no motion refinement and no collision push on the
-    body (stage.DetailStage)."""
+    body (stage.DetailStage); shading: the RGB term lights the albedo with learned diffuse
+    lighting of the rendered normals."""
 
     profile: str
     seed: int
@@ -106,6 +107,7 @@ class DetailSettings:
     steps: int
     previews: int
     hold_without_normals: bool
+    shading: bool
     network: NetworkSettings
     optim: DetailOptimSettings
     weights: DetailWeights

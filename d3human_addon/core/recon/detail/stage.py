@@ -25,6 +25,7 @@ from ...body.motion import load_motion
 from ...errors import InputError
 from ...io.layout import LABEL_BODY, LABEL_CLOTH
 from ...io.result import load_result
+from ...render.lighting import SphericalHarmonicsLight
 from ...spacing import evenly_spaced
 from ...tasks import Event
 from ..shared.frames import frame_schedule
@@ -124,6 +125,7 @@ class DetailStage(OptimizedStage):
                                  ).to(self.device)
         self.albedo_raw = torch.nn.Parameter(torch.zeros(self.scene.num_verts, 3,
                                                          device=self.device))
+        self.light = SphericalHarmonicsLight().to(self.device) if s.shading else None
         self._setup_normal_loss(perceptual_weights)
         self.schedule = frame_schedule(self.targets.frames, s.steps, s.frames_per_step, s.seed)
         self.optimizer = torch.optim.Adam(self._param_groups())
@@ -174,6 +176,7 @@ class DetailStage(OptimizedStage):
         m = self.model
         groups = [([p for p in (*m.cloth.parameters(), *m.body.parameters())], o.lr_network),
                   (m.code_parameters(), o.lr_latent), ([self.albedo_raw], o.lr_albedo),
+                  ([] if self.light is None else [self.light.coefficients], o.lr_albedo),
                   (self.refiner.rotation_parameters(), o.lr_pose),
                   (self.refiner.translation_parameters(), o.lr_translation)]
         return [{"params": [p for p in ps if p.requires_grad], "lr": lr, "base_lr": lr}
@@ -267,7 +270,14 @@ class DetailStage(OptimizedStage):
             terms["mask"] = D.label_mask_loss(images["person"], images["cloth"], person,
                                               t["labels"], LABEL_CLOTH, LABEL_BODY)
         if w.rgb > 0:
-            terms["rgb"] = L.rgb_loss(images["albedo"], t["image"], covered & (person > 0.5))
+            colour = images["albedo"]
+            if self.light is not None:
+                # Camera-space normals back to world space, where the light stays put.
+                rotation = self.targets.camera[frames].world_to_camera[:, :3, :3]
+                world = torch.einsum("bhwi,bij->bhwj", images["normals"],
+                                     rotation.to(colour.dtype))
+                colour = colour * self.light(world)
+            terms["rgb"] = L.rgb_loss(colour, t["image"], covered & (person > 0.5))
         if w.collision > 0:
             body_n = images["world_normals"][:, :self.scene.num_body]
             if not self.push_body:
@@ -293,13 +303,18 @@ class DetailStage(OptimizedStage):
 
     # ---- checkpoints (OptimizedStage) --------------------------------------------------------
     def _own_state(self) -> dict:
-        return {"model": {k: v.detach().clone() for k, v in self.model.state_dict().items()},
-                "albedo": self.albedo_raw.detach().clone()}
+        own = {"model": {k: v.detach().clone() for k, v in self.model.state_dict().items()},
+               "albedo": self.albedo_raw.detach().clone()}
+        if self.light is not None:
+            own["light"] = self.light.coefficients.detach().clone()
+        return own
 
     def _load_own_state(self, state: dict) -> None:
         self.model.load_state_dict(state["model"])
         with torch.no_grad():
             self.albedo_raw.copy_(state["albedo"])
+            if self.light is not None:
+                self.light.coefficients.copy_(state["light"])
 
     def finish(self, result_dir: Path, emit) -> None:
         """The collision pass, the per-frame errors, then everything stage 2 writes."""

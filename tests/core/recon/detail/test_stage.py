@@ -229,6 +229,33 @@ def test_detail_is_deterministic_and_resumes_from_a_checkpoint(stage1, small_seq
     assert b.step(2) == first[2]
 
 
+def test_shading_learns_a_light_and_resumes_with_it(stage1, small_sequence, tmp_path):
+    """With `shading`, the RGB term lights the albedo: the light is learned (it leaves the
+    constant it starts at), lowers the RGB term against the albedo alone, and travels with
+    the checkpoint."""
+    folder = tmp_path / "r"
+    shutil.copytree(stage1, folder)
+    only = {k: 0.0 for k in ("perceptual", "normal", "mask", "collision", "normal_consistency",
+                             "laplacian", "stretch", "pose_prior", "pose_smoothness")}
+    settings = load_detail_settings("quick", {"steps": 4, "shading": True, "weights": only,
+                                              "optim": {"warmup_steps": 0}})
+    a = DetailStage(folder, stage_input(small_sequence), settings)
+    first = [a.step(i) for i in range(3)]
+    assert float((a.light.coefficients[1:] != 0).sum()) > 0
+    unlit = DetailStage(folder, stage_input(small_sequence),
+                        load_detail_settings("quick", {"steps": 4, "weights": only,
+                                                       "optim": {"warmup_steps": 0}}))
+    assert unlit.light is None
+    unlit_losses = [unlit.step(i) for i in range(3)]
+    assert first[-1]["rgb"] < unlit_losses[-1]["rgb"]
+    path = tmp_path / "ck.pt"
+    torch.save({"stage": a.state_dict()}, path)
+    b = DetailStage(folder, stage_input(small_sequence), settings)
+    b.load_state_dict(torch.load(path, weights_only=True)["stage"])
+    assert torch.equal(b.light.coefficients, a.light.coefficients)
+    assert b.step(3) == a.step(3)
+
+
 def test_command_line_runs_both_stages_by_default_and_detail_alone(stage1, small_sequence,
                                                                    tmp_path):
     from d3human_addon.cli import main
