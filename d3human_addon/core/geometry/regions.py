@@ -217,7 +217,7 @@ def stray_openings(verts, faces, face_labels, label: int, other: int,
     loops = boundary_loops(faces[labels == label])
     if not loops:
         return []
-    count, comp = connected_components(faces, labels == other)
+    _, comp = connected_components(faces, labels == other)
     # The `other` face across each loop's first edge names the part the loop borders.
     a, b = face_edges(faces[labels == other])
     n = np.int64(len(verts))

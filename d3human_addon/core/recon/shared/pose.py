@@ -211,9 +211,10 @@ class MotionRefiner(torch.nn.Module):
         per-frame parts pay FREE_PRIOR times more on top.
 
         The mean square over frames is the square of the clip's mean plus the spread around
-        it; the spread pays `frame_prior` times its share. What all frames share (the root's
-        depth along the camera ray, which one camera hardly tells from the body's size) is
-        where the images say least, and frame-to-frame error is what they see best."""
+        it; the spread pays `frame_prior` times its share, so the two can be weighed apart:
+        what all frames share (the root's depth along the camera ray, which one camera hardly
+        tells from the body's size) is where the images say least (docs/reconstruction.md,
+        "Motion prior", has what freeing the spread measured)."""
         every = torch.arange(self.frames, device=self.base_pose.device)
         shared, spread = zip(*(_mean_and_spread(residual / sigma) for residual, sigma in
                                ((self.rotation_residual(every), ROTATION_SIGMA),
