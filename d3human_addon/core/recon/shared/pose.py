@@ -216,10 +216,12 @@ class MotionRefiner(torch.nn.Module):
         tells from the body's size) is where the images say least (docs/reconstruction.md,
         "Motion prior", has what freeing the spread measured)."""
         every = torch.arange(self.frames, device=self.base_pose.device)
-        shared, spread = zip(*(_mean_and_spread(residual / sigma) for residual, sigma in
-                               ((self.rotation_residual(every), ROTATION_SIGMA),
-                                (self.translation_residual(every), TRANSLATION_SIGMA))))
-        prior = sum(shared) + self.frame_prior * sum(spread) \
+        rotation_mean, rotation_spread = _mean_and_spread(
+            self.rotation_residual(every) / ROTATION_SIGMA)
+        translation_mean, translation_spread = _mean_and_spread(
+            self.translation_residual(every) / TRANSLATION_SIGMA)
+        prior = rotation_mean + translation_mean \
+            + self.frame_prior * (rotation_spread + translation_spread) \
             + ((self.shape_delta / SHAPE_SIGMA) ** 2).mean()
         if self.basis is not None:
             free = FREE_SCALE ** 2 * (((self.rotation / ROTATION_SIGMA) ** 2).mean()
