@@ -22,7 +22,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
+from ..body.lbs import linear_blend_skinning
 from .chamfer import DEFAULT_SAMPLES, ChamferResult, Surface, chamfer
 
 
@@ -53,9 +55,10 @@ def least_squares_static_shape(frames: np.ndarray, weights: np.ndarray,
 
 
 def pose(shape: np.ndarray, weights: np.ndarray, bone_transforms: np.ndarray) -> np.ndarray:
-    """(P, 3) canonical positions posed in every frame: (N, P, 3)."""
-    blended = blended_transforms(weights, bone_transforms)
-    return np.einsum("npab,pb->npa", blended[..., :3], shape) + blended[..., 3]
+    """(P, 3) canonical positions posed in every frame: (N, P, 3) float64."""
+    shape, weights, bone_transforms = (torch.as_tensor(np.asarray(a, np.float64))
+                                       for a in (shape, weights, bone_transforms))
+    return linear_blend_skinning(shape, weights, bone_transforms).numpy()
 
 
 @dataclass(frozen=True)
