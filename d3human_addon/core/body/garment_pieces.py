@@ -183,8 +183,9 @@ def guess_kind(verts, faces, limb: np.ndarray, figure: _Figure, rest_joints) -> 
 
     Mostly over the trunk and arms: a shirt. Over the legs and above the middle of the
     trunk (waistbands sit 5-15 cm above the hip joints): a dress. Over the legs from the
-    waist: a skirt when it opens below the hips in one loop or loosely (more than LOOSE_HEM
-    from the leg bones), else shorts when it ends above the knees, trousers when below.
+    waist: a skirt when it opens below the hips in one loop or its longest opening there is
+    loose (more than LOOSE_HEM from the leg bones), else shorts when it ends above the knees,
+    trousers when below.
     """
     height = verts[:, 2]
     used = np.unique(faces)
@@ -207,7 +208,9 @@ def guess_kind(verts, faces, limb: np.ndarray, figure: _Figure, rest_joints) -> 
                               minlength=len(openings)) \
         / np.maximum(np.bincount(np.searchsorted(openings, loops[hem]),
                                  minlength=len(openings)), 1)
-    if len(openings) and (per_opening > LOOSE_HEM).all():
+    # The hem is the longest opening: a reconstructed skirt may also keep short tunnels
+    # round the legs under it (docs/reconstruction.md, "Holes in loose clothing").
+    if len(openings) and per_opening[np.argmax(lengths[openings])] > LOOSE_HEM:
         return "skirt"
     return "shorts" if height[used].min() > 0.5 * (figure.hips + figure.feet) else "trousers"
 

@@ -147,6 +147,21 @@ def test_a_loose_hem_is_a_skirt_even_when_split_between_the_legs():
     assert kind_of(verts, faces) == "skirt"
 
 
+def test_a_skirt_with_tunnels_round_the_legs_is_still_a_skirt():
+    """A loose hem 25 cm from the middle plus the tunnels' openings hugging each leg (how
+    a reconstruction under a skirt can come out): the longest opening is the hem."""
+    parts = [tube(0.25, -0.45, -0.02), tube(0.075, -0.35, -0.2, centre=(0.1, 0.0)),
+             tube(0.075, -0.35, -0.2, centre=(-0.1, 0.0))]
+    offsets = np.cumsum([0] + [len(v) for v, _ in parts[:-1]])
+    verts = np.concatenate([v for v, _ in parts])
+    faces = np.concatenate([f + o for (_, f), o in zip(parts, offsets)])
+    assert kind_of(verts, faces) == "skirt"
+    # The same tunnels without the skirt are two trouser legs' worth of tight openings.
+    legs = np.concatenate([v for v, _ in parts[1:]])
+    leg_faces = np.concatenate([parts[1][1], parts[2][1] + len(parts[1][0])])
+    assert kind_of(legs, leg_faces) != "skirt"
+
+
 def test_a_skeleton_without_limbs_gives_the_connected_parts_unnamed():
     verts, faces = tube(0.15, -0.25, 0.45)
     colours = lab_samples(two_piece_colours(verts, faces, 0.1))
