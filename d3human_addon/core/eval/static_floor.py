@@ -11,9 +11,9 @@ posed with the exact motion and the garment's own skinning weights:
   sense (per vertex, the x minimising sum_t |A_t x + b_t - y_t|^2, with A_t, b_t the
   vertex's blended skinning transform of frame t and y_t its true position).
 
-`static` is the best fixed shape by vertex correspondence, so its Chamfer distance is an
-upper bound of what any fixed shape could reach; what a reconstruction loses beyond it is
-the template's fault, what it would need to gain below it must come from a per-frame
+`static` is the best fixed shape by vertex correspondence, so its Chamfer distance bounds
+from above the best that any fixed shape could reach. What a reconstruction loses beyond it
+is the template's fault; what it would need to gain below it must come from a per-frame
 deformation (stage 2).
 """
 
@@ -30,7 +30,8 @@ from .chamfer import DEFAULT_SAMPLES, ChamferResult, Surface, chamfer
 
 def blended_transforms(weights: np.ndarray, bone_transforms: np.ndarray) -> np.ndarray:
     """Per-vertex skinning transforms: (N, P, 3, 4) from weights (P, J) and (N, J, 4, 4)."""
-    if weights.ndim != 2 or bone_transforms.ndim != 4 or weights.shape[1] != bone_transforms.shape[1]:
+    if (weights.ndim != 2 or bone_transforms.ndim != 4
+            or weights.shape[1] != bone_transforms.shape[1]):
         raise ValueError(f"weights (P, J) and transforms (N, J, 4, 4) must share J, got "
                          f"{weights.shape} and {bone_transforms.shape}")
     return np.einsum("pj,njab->npab", weights, bone_transforms[:, :, :3, :])
