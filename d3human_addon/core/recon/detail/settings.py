@@ -56,6 +56,7 @@ class DetailWeights:
     normal: float
     mask: float
     rgb: float
+    flow: float
     collision: float
     normal_consistency: float
     laplacian: float

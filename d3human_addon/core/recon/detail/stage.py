@@ -39,13 +39,14 @@ from . import losses as D
 from .collision import resolve_penetrations
 from .deform import DetailModel
 from .evaluation import frame_errors, normal_panels
+from .flow import FlowTargets
 from .outputs import (DetailRecord, write_detail_frames, write_detail_previews,
                       write_detail_record, write_offsets)
 from .perceptual import find_mobilenet_weights, make_normal_feature_loss
 from .scene import LayeredTemplates
 from .settings import DetailSettings
 
-LOSS_NAMES = ("total", "perceptual", "normal", "mask", "rgb", "collision",
+LOSS_NAMES = ("total", "perceptual", "normal", "mask", "rgb", "flow", "collision",
               "normal_consistency", "laplacian", "stretch", "pose_prior", "pose_smoothness")
 # Cached target features above this size are recomputed every step instead (bytes).
 FEATURE_CACHE_BYTES = 512 * 2 ** 20
@@ -126,6 +127,8 @@ class DetailStage(OptimizedStage):
         self.albedo_raw = torch.nn.Parameter(torch.zeros(self.scene.num_verts, 3,
                                                          device=self.device))
         self.light = SphericalHarmonicsLight().to(self.device) if s.shading else None
+        self.flows = (FlowTargets(self.targets.image, self.targets.frames, self.device)
+                      if s.weights.flow > 0 else None)
         self._setup_normal_loss(perceptual_weights)
         self.schedule = frame_schedule(self.targets.frames, s.steps, s.frames_per_step, s.seed)
         self.optimizer = torch.optim.Adam(self._param_groups())
@@ -229,11 +232,33 @@ class DetailStage(OptimizedStage):
         cloth, body, offsets = self.posed(frames, transforms=transforms)
         images = self.render(frames, cloth, body)
         terms = self._losses(frames, cloth, body, offsets, images)
+        if self.flows is not None:
+            terms["flow"] = self._flow_loss(frames, cloth, body, images)
         if smooth is not None:
             terms["pose_smoothness"] = smooth
         w = self.settings.weights
         total = sum(getattr(w, k) * v for k, v in terms.items())
         return self._take_step(total, terms, started)
+
+    def _flow_loss(self, frames, cloth, body, images) -> torch.Tensor:
+        """`flow_loss` on the clothing: the image motion of the surface each pixel shows, from
+        its frame to the next (the templates posed in both frames, projected, interpolated
+        over this frame's rasterization), against the input's optical flow, on pixels that
+        the input labels clothing and the rendering covers with clothing."""
+        last = self.targets.frames - 1
+        following = (frames + 1).clamp(max=last)
+        transforms = (self.refiner.bone_transforms(following) if self.refining
+                      else self.base_transforms[following])
+        cloth_next, body_next, _ = self.posed(following, transforms=transforms)
+        here = self.targets.camera[frames].world_to_pixels(torch.cat([body, cloth], 1))
+        there = self.targets.camera[following].world_to_pixels(
+            torch.cat([body_next, cloth_next], 1))
+        frags = images["frags"]
+        predicted = frags.rasterizer.interpolate((there - here).contiguous(), frags.rast,
+                                                 frags.faces)
+        mask = (frags.mask & (images["cloth"] > 0.5)
+                & (self.targets.labels(frames) == LABEL_CLOTH) & (frames < last)[:, None, None])
+        return D.flow_loss(predicted, self.flows(frames), mask)
 
     def normal_feature_loss(self, frames: torch.Tensor, normals: torch.Tensor,
                             batch: dict) -> torch.Tensor:

@@ -291,3 +291,33 @@ def test_a_stage_1_from_before_bones_npz_goes_on_to_stage_2(stage1, small_sequen
     assert any(e.kind == "stage_done" and e.stage == "template" and e.message == "already done"
                for e in job.drain())
     assert (folder / "stage_detail.done").is_file()
+
+
+def _flow_term(stage, frames):
+    with torch.no_grad():
+        transforms, _ = stage._transforms(frames)
+        cloth, body, _ = stage.posed(frames, transforms=transforms)
+        return float(stage._flow_loss(frames, cloth, body, stage.render(frames, cloth, body)))
+
+
+def test_the_flow_term_moves_the_clothing_towards_the_video_and_is_off_by_default(
+        stage1, small_sequence, tmp_path):
+    """With only `weights.flow` on, steps lower the flow term on every frame pair at once
+    (its gradient reaches the clothing through both frames' projections and this frame's
+    barycentrics); the quick profile leaves it off and computes no flow."""
+    folder = tmp_path / "r"
+    shutil.copytree(stage1, folder)
+    assert DetailStage(folder, stage_input(small_sequence),
+                       load_detail_settings("quick", {"steps": 2})).flows is None
+    only = {k: 0.0 for k in ("perceptual", "normal", "mask", "rgb", "collision",
+                             "normal_consistency", "laplacian", "stretch", "pose_prior",
+                             "pose_smoothness")}
+    settings = load_detail_settings("quick", {"steps": 30, "weights": {**only, "flow": 1.0},
+                                              "optim": {"warmup_steps": 0}})
+    stage = DetailStage(folder, stage_input(small_sequence), settings)
+    every = torch.arange(stage.targets.frames)
+    before = _flow_term(stage, every)
+    assert before > 0
+    for i in range(30):
+        assert "flow" in stage.step(i)
+    assert _flow_term(stage, every) < 0.95 * before  # 2.14 -> 1.94 px when measured

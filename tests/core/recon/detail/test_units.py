@@ -219,3 +219,48 @@ def test_code_spline_carries_a_smooth_deformation_to_frames_never_drawn(spacing)
         assert error(unseen) < 0.15 * before
     else:
         assert error(unseen) > 0.35 * before
+
+
+def _checker(size=96, square=8, shift=(0, 0)):
+    y, x = np.mgrid[:size, :size]
+    board = (((x - shift[0]) // square + (y - shift[1]) // square) % 2).astype(np.float32)
+    return np.repeat(board[..., None], 3, axis=2) * 0.8 + 0.1
+
+
+def test_farneback_measures_a_pattern_moved_by_known_pixels():
+    from d3human_addon.core.recon.detail.flow import farneback
+
+    flow = farneback(_checker(), _checker(shift=(2, -1)))
+    interior = flow[24:72, 24:72].reshape(-1, 2)
+    assert np.allclose(np.median(interior, axis=0), [2.0, -1.0], atol=0.25)
+
+
+def test_flow_targets_cache_the_next_frame_and_leave_the_last_at_zero():
+    from d3human_addon.core.recon.detail.flow import FlowTargets
+
+    images = torch.from_numpy(np.stack([_checker(shift=(k, 0)) for k in range(3)]))
+    calls = []
+
+    def read(frames):
+        calls.append(frames.tolist())
+        return images[frames]
+
+    flows = FlowTargets(read, 3, torch.device("cpu"))
+    out = flows(torch.tensor([0, 2]))
+    assert out.shape == (2, 96, 96, 2)
+    assert abs(float(out[0, 24:72, 24:72, 0].median()) - 1.0) < 0.25
+    assert float(out[1].abs().max()) == 0.0
+    flows(torch.tensor([0]))
+    assert calls.count([0, 1]) == 1  # cached
+
+
+def test_flow_loss_is_charbonnier_over_the_mask_only():
+    predicted = torch.zeros(1, 2, 2, 2, requires_grad=True)
+    observed = torch.tensor([[[[3.0, 4.0], [0.0, 0.0]], [[100.0, 0.0], [0.0, 0.0]]]])
+    mask = torch.tensor([[[True, True], [False, True]]])
+    loss = D.flow_loss(predicted, observed, mask)
+    assert loss.item() == pytest.approx(((26 ** 0.5 - 1) + 0 + 0) / 3)
+    loss.backward()
+    assert float(predicted.grad[0, 1, 0].abs().sum()) == 0.0    # masked out, however far off
+    assert (predicted.grad[0, 0, 0] < 0).all()                  # pulled towards (3, 4)
+    assert float(D.flow_loss(predicted, observed, torch.zeros(1, 2, 2, dtype=bool))) == 0.0

@@ -1,0 +1,57 @@
+"""Optical flow between consecutive input frames, the evidence of where a garment moves inside
+its silhouette (a skirt that lags a turn moves along the view ray at its silhouette's edges,
+so the masks do not show it; its pattern's motion does: docs/detail.md, "Model").
+
+Farneback's dense flow (OpenCV, already a dependency) on the stage's working images; a flow
+field is computed when a frame first needs it and kept while the whole clip's fields fit in
+`CACHE_BYTES`.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import torch
+
+CACHE_BYTES = 256 * 2 ** 20
+# pyramid scale, levels, window, iterations, polynomial neighbourhood and sigma, flags:
+# OpenCV's documented defaults but for a 9 px window (the person is ~100 px wide at 256 px)
+FARNEBACK = (0.5, 3, 9, 5, 5, 1.1, 0)
+
+
+def _gray(image: np.ndarray) -> np.ndarray:
+    rgb = np.clip(np.asarray(image, np.float32) * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+
+
+def farneback(first: np.ndarray, second: np.ndarray) -> np.ndarray:
+    """Image motion from `first` to `second` ((H, W, 3) float RGB in [0, 1]): (H, W, 2)
+    float32 pixels (u right, v down), the pixel of `first` at x being at x + flow in
+    `second`."""
+    return cv2.calcOpticalFlowFarneback(_gray(first), _gray(second), None, *FARNEBACK)
+
+
+class FlowTargets:
+    """The flow from each frame to the next, of a stage's targets (`SequenceInput.image`)."""
+
+    def __init__(self, images, frames: int, device: torch.device):
+        self.images, self.frames, self.device = images, frames, device
+        self.cache: dict[int, torch.Tensor] = {}
+
+    def __call__(self, frames: torch.Tensor) -> torch.Tensor:
+        """(B, H, W, 2) float32 flow of frames ((B,) int64) to their next frame; zero for the
+        clip's last frame, which has none."""
+        out = []
+        for f in frames.tolist():
+            flow = self.cache.get(f)
+            if flow is None:
+                if f + 1 < self.frames:
+                    pair = self.images(torch.tensor([f, f + 1])).cpu().numpy()
+                    flow = torch.from_numpy(farneback(pair[0], pair[1])).to(self.device)
+                else:
+                    flow = torch.zeros(self.images(torch.tensor([f])).shape[1:3] + (2,),
+                                       device=self.device)
+                if flow.numel() * flow.element_size() * self.frames <= CACHE_BYTES:
+                    self.cache[f] = flow
+            out.append(flow)
+        return torch.stack(out)
