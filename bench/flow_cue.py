@@ -3,7 +3,7 @@
     .venv/bin/python bench/flow_cue.py SEQ RESULT [--every 2]
 
 For frame pairs (t, t + 1), t = 0, every, 2 every, ...: OpenCV's Farneback flow between the
-two input images, read at the garment's vertices that face the camera and project onto
+two input images (stage 2's, `core/recon/detail/flow.py`), read at the garment's vertices that face the camera and project onto
 clothing pixels of the input mask at t, against the image motion of the same vertices (their
 projection at t + 1 minus at t) in the ground truth (how well the flow measures the motion)
 and in the result (how far the result's motion is from what the flow shows). Medians over
@@ -28,12 +28,14 @@ from d3human_addon.core.geometry.normals import vertex_normals  # noqa: E402
 from d3human_addon.core.io.cameras import parse_camera_json  # noqa: E402
 from d3human_addon.core.io.layout import LABEL_CLOTH  # noqa: E402
 from d3human_addon.core.io.ply import read_mesh  # noqa: E402
+from d3human_addon.core.recon.detail.flow import farneback  # noqa: E402
 
 FACING = 0.3  # cosine between the normal and the view ray below which a vertex is left out
 
 
-def _gray(seq: Path, frame: int) -> np.ndarray:
-    return cv2.cvtColor(cv2.imread(str(seq / "images" / f"{frame:06d}.png")), cv2.COLOR_BGR2GRAY)
+def _rgb(seq: Path, frame: int) -> np.ndarray:
+    image = cv2.imread(str(seq / "images" / f"{frame:06d}.png"))
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB).astype(np.float32) / 255.0
 
 
 def _project(verts: np.ndarray, K: np.ndarray, world_to_camera: np.ndarray):
@@ -85,8 +87,7 @@ def main() -> None:
     print("|---|---|---|---|---|")
     rows = []
     for t in range(0, count - 1, args.every):
-        flow = cv2.calcOpticalFlowFarneback(_gray(seq, t), _gray(seq, t + 1), None, 0.5, 3, 9, 5,
-                                            5, 1.1, 0)
+        flow = farneback(_rgb(seq, t), _rgb(seq, t + 1))
         row = (*flow_error(seq, seq / "ground_truth" / "frames", t, flow, K, world_to_camera),
                *flow_error(seq, result / "frames", t, flow, K, world_to_camera))
         rows.append(row)
