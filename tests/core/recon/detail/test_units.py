@@ -263,4 +263,4 @@ def test_flow_loss_is_charbonnier_over_the_mask_only():
     loss.backward()
     assert float(predicted.grad[0, 1, 0].abs().sum()) == 0.0    # masked out, however far off
     assert (predicted.grad[0, 0, 0] < 0).all()                  # pulled towards (3, 4)
-    assert float(D.flow_loss(predicted, observed, torch.zeros(1, 2, 2, dtype=bool))) == 0.0
+    assert D.flow_loss(predicted, observed, torch.zeros(1, 2, 2, dtype=bool)).item() == 0.0
