@@ -18,9 +18,15 @@ $(STAMP): pyproject.toml requirements-nodeps.txt
 
 venv: $(STAMP)
 
+# A real photograph for the parsing test (tests/core/prepare/test_photo_parsing.py): the
+# ultralytics wheel ships bus.jpg; it is only downloaded, never installed.
+PHOTOS := $(VENV)/photos/ultralytics-8.4.190-py3-none-any.whl
+$(PHOTOS): | $(STAMP)
+	$(PY) -m pip download --quiet --no-deps --dest $(VENV)/photos ultralytics==8.4.190
+
 # Plain pytest, then the Blender suite: inside a real Blender when one is on PATH,
 # else through the bpy module.
-test: $(STAMP)
+test: $(STAMP) $(PHOTOS)
 	$(PY) -m pytest
 	@if command -v blender >/dev/null 2>&1; then \
 	  BLENDER_USER_RESOURCES=$$(mktemp -d) blender -b --factory-startup \

@@ -36,13 +36,15 @@ class GaussianMixture:
 
     @classmethod
     def fit(cls, samples: np.ndarray, components: int = 4, iterations: int = 12,
-            seed: int = 0, max_samples: int = 4000) -> "GaussianMixture":
+            seed: int = 0, max_samples: int = 4000,
+            min_variance: float | np.ndarray = MIN_VARIANCE) -> "GaussianMixture":
         """EM from a k-means++-style start.
 
         Args:
             samples: (S, D) float, S >= 1.
             components: K (reduced when there are fewer distinct samples).
             max_samples: samples are subsampled (seeded) above this count.
+            min_variance: floor of every component's variance, scalar or (D,).
         """
         x = np.asarray(samples, np.float64).reshape(len(samples), -1)
         rng = np.random.default_rng(seed)
@@ -57,14 +59,15 @@ class GaussianMixture:
             means.append(x[rng.choice(len(x), p=d2 / d2.sum())])
         means = np.array(means)
         k = len(means)
-        variances = np.tile(np.maximum(x.var(axis=0), MIN_VARIANCE), (k, 1))
+        variances = np.tile(np.maximum(x.var(axis=0), min_variance), (k, 1))
         weights = np.full(k, 1.0 / k)
         for _ in range(iterations):
             resp = _responsibilities(x, weights, means, variances)
             mass = resp.sum(axis=0) + 1e-9
             weights = mass / mass.sum()
             means = (resp.T @ x) / mass[:, None]
-            variances = np.maximum((resp.T @ (x ** 2)) / mass[:, None] - means ** 2, MIN_VARIANCE)
+            variances = np.maximum((resp.T @ (x ** 2)) / mass[:, None] - means ** 2,
+                                   min_variance)
         return cls(weights, means, variances)
 
     def log_likelihood(self, samples: np.ndarray) -> np.ndarray:

@@ -1,13 +1,17 @@
 """Clothing vs body inside the person mask, without a parsing network.
 
-1. Colour models shared by all frames: skin/hair seeded from the detected face box and
-   the fitted body's head, clothing from the fitted torso between the shoulders and the
-   hips and from the pelvis just below the hips (mixtures in Lab, `colour_model`),
-   re-fitted once on the confident labels of all frames.
-2. Per pixel, the clothing log-odds = colour log-likelihood ratio + a prior from the
-   fitted body's part under the pixel (head and hands are body, the torso is clothing,
-   limbs are left to the colour; person pixels outside the body are loose clothing unless
-   next to the head) + an optional per-body-face prior (the temporal vote, below).
+1. Colour models shared by all frames (mixtures in Lab, `colour_model`): skin seeded from
+   the middle of the detected face box, hair from the rest of the fitted body's head,
+   clothing from the fitted torso between the shoulders and the hips and from the pelvis
+   just below the hips; re-fitted once on the confident labels of all frames.
+2. Body is what is skin, or hair next to the head; clothing is the rest of the person:
+   the clothing's colour density is its mixture or, where that is lower, a flat density
+   (`OTHER_CLOTHING_LOG_DENSITY`), so a second garment of a colour the torso did not show
+   (jeans under a long jacket) is still clothing unless it looks like skin. Per pixel,
+   the clothing log-odds = that colour log-likelihood ratio + a prior from the fitted
+   body's part under the pixel (head and hands are body, the torso is clothing, limbs are
+   left to the colour; person pixels outside the body are loose clothing, less so next to
+   the head) + an optional per-body-face prior (the temporal vote, below).
 3. Spatial regularization: a few mean-field iterations whose neighbourhood term is a
    guided filter of the current labelling with the frame as the guide (an edge-aware
    dense CRF), then speckle removal.
@@ -27,16 +31,28 @@ import numpy as np
 
 from . import landmarks as LM
 from .body_render import PART
-from .colour_model import GaussianMixture, lab_features
+from .colour_model import MIN_VARIANCE, GaussianMixture, lab_features
 
 LABEL_BODY, LABEL_CLOTH = 1, 2
 PART_PRIOR = {PART["head"]: -5.0, PART["hand"]: -4.0, PART["torso"]: 2.5, PART["foot"]: -0.5}
 OUTSIDE_BODY_PRIOR = 1.5        # person pixels the body does not cover: loose clothing
-NEAR_HEAD_PRIOR = -4.0          # ... unless within a head's width of the head (hair)
+NEAR_HEAD_PRIOR = -1.0          # ... or hair within a head's width of the head (the colour decides)
+# Log density (scaled Lab units, colour_model.lab_features) of "another garment": flat over
+# the colours a garment can have (L/2 in 0..50, a and b in -100..100: 2e6 units^3), a
+# priori 1 in 100 of the clothing. A skin component of 4-6 units' spread stays above it to
+# about 4.5 standard deviations, so only colours near the skin's go to the skin. (1 in 1:
+# a cream jacket's collar 96% clothing but the synthetic dress's clothing IoU 0.956; 1 in
+# 100: 92% and 0.964; docs/prepare.md.)
+OTHER_CLOTHING_LOG_DENSITY = -float(np.log(50.0 * 200.0 * 200.0)) - float(np.log(100.0))
+# The skin seen on the face is lit one way; the same skin elsewhere on the body is in
+# shade or in light, which moves its lightness most: the skin mixture's components keep at
+# least this variance in L (scaled units^2: a standard deviation of 12 CIE L units).
+SKIN_MIN_VARIANCE = np.array([36.0, 4.0, 4.0])
 VOTE_WEIGHT = 1.5
 COLOUR_CLIP = 8.0
 MEAN_FIELD_ITERATIONS = 3
 MEAN_FIELD_WEIGHT = 4.0
+MIN_SEED_PIXELS = 30            # fewer seed pixels than this fit no colour model
 CONFIDENT = 0.25                # |P(cloth) - 0.5| above this counts as a clear decision
 
 
@@ -44,11 +60,20 @@ CONFIDENT = 0.25                # |P(cloth) - 0.5| above this counts as a clear 
 class ColourModels:
     skin: GaussianMixture
     cloth: GaussianMixture
+    hair: GaussianMixture | None = None
 
-    def log_odds(self, lab: np.ndarray) -> np.ndarray:
-        """(P, 3) Lab features -> (P,) clipped log P(c | cloth) - log P(c | skin)."""
-        return np.clip(self.cloth.log_likelihood(lab) - self.skin.log_likelihood(lab),
-                       -COLOUR_CLIP, COLOUR_CLIP)
+    def log_odds(self, lab: np.ndarray, near_head: np.ndarray | None = None) -> np.ndarray:
+        """(P, 3) Lab features -> (P,) clipped log P(c | cloth) - log P(c | body).
+
+        Body is skin, or hair where `near_head` ((P,) bool; None: nowhere); clothing is
+        its mixture or any other colour (OTHER_CLOTHING_LOG_DENSITY), whichever is likelier.
+        """
+        body = self.skin.log_likelihood(lab)
+        if self.hair is not None and near_head is not None and near_head.any():
+            body[near_head] = np.logaddexp(body[near_head],
+                                           self.hair.log_likelihood(lab[near_head]))
+        cloth = np.maximum(self.cloth.log_likelihood(lab), OTHER_CLOTHING_LOG_DENSITY)
+        return np.clip(cloth - body, -COLOUR_CLIP, COLOUR_CLIP)
 
 
 def _erode(mask: np.ndarray, radius: int) -> np.ndarray:
@@ -88,21 +113,33 @@ def hip_band(landmarks: np.ndarray, shape: tuple[int, int], depth: float = 0.2) 
     return _quad_mask(np.array([lh, rh, _lerp(depth, rh, rk), _lerp(depth, lh, lk)]), shape)
 
 
+def _box_mask(box: np.ndarray, scale: float, shape: tuple[int, int]) -> np.ndarray:
+    """(H, W) bool: the middle `scale` of an (x0, y0, x1, y1) box."""
+    h, w = shape
+    x0, y0, x1, y1 = box
+    cx, cy, hw, hh = (x0 + x1) / 2, (y0 + y1) / 2, scale / 2 * (x1 - x0), scale / 2 * (y1 - y0)
+    out = np.zeros(shape, bool)
+    out[int(max(0, cy - hh)):int(min(h, cy + hh + 1)),
+        int(max(0, cx - hw)):int(min(w, cx + hw + 1))] = True
+    return out
+
+
 def seed_masks(person: np.ndarray, parts: np.ndarray | None, face_box: np.ndarray,
                face_score: float, landmarks: np.ndarray, confidence: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray]:
-    """Skin and clothing seed pixels of one frame: ((H, W) bool, (H, W) bool)."""
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Skin, clothing and hair seed pixels of one frame: three (H, W) bool.
+
+    Skin is the middle of the face box; hair is the fitted head outside it (all of the
+    head without a face), which may be bare skin too: both are body."""
     h, w = person.shape
     size = max(4, int(np.sqrt(person.sum()) * 0.03))
     core = _erode(person, max(1, size // 2))
-    skin = np.zeros((h, w), bool)
+    head = (np.zeros((h, w), bool) if parts is None
+            else _erode(parts == PART["head"], max(1, size // 2)))
     if face_score > 0.5 and np.all(np.isfinite(face_box)):
-        x0, y0, x1, y1 = face_box
-        cx, cy, hw, hh = (x0 + x1) / 2, (y0 + y1) / 2, 0.3 * (x1 - x0), 0.3 * (y1 - y0)
-        skin[int(max(0, cy - hh)):int(min(h, cy + hh + 1)),
-             int(max(0, cx - hw)):int(min(w, cx + hw + 1))] = True
-    if parts is not None:
-        skin |= _erode(parts == PART["head"], max(1, size // 2))
+        skin, hair = _box_mask(face_box, 0.6, (h, w)), head & ~_box_mask(face_box, 1.2, (h, w))
+    else:
+        skin, hair = np.zeros((h, w), bool), head
     cloth = np.zeros((h, w), bool)
     torso_ids = [LM.index(n) for n in ("left_shoulder", "right_shoulder", "left_hip", "right_hip")]
     if confidence[torso_ids].min() > 0.5:
@@ -115,17 +152,40 @@ def seed_masks(person: np.ndarray, parts: np.ndarray | None, face_box: np.ndarra
         if parts is not None:
             pelvis &= _erode(parts > 0, 1)
         cloth |= pelvis
-    return skin & core, cloth & core & ~skin
+    cloth &= core & ~skin & ~hair
+    return skin & core, cloth, hair & core
 
 
-def fit_colour_models(images, skins, cloths, seed: int = 0) -> ColourModels | None:
-    """Mixtures from seed pixels pooled over frames; None without enough of either."""
-    skin_px = [lab_features(im[m]) for im, m in zip(images, skins) if m.any()]
-    cloth_px = [lab_features(im[m]) for im, m in zip(images, cloths) if m.any()]
-    if sum(len(p) for p in skin_px) < 30 or sum(len(p) for p in cloth_px) < 30:
+def _pooled(images, masks) -> np.ndarray:
+    px = [lab_features(im[m]) for im, m in zip(images, masks) if m.any()]
+    return np.concatenate(px) if px else np.zeros((0, 3), np.float32)
+
+
+def fit_colour_models(images, skins, cloths, hairs=None, seed: int = 0) -> ColourModels | None:
+    """Mixtures from seed pixels pooled over frames; None without enough clothing or body
+    seeds. No face in any frame: the head's colours stand for the skin's too."""
+    skin, cloth = _pooled(images, skins), _pooled(images, cloths)
+    hair = _pooled(images, hairs) if hairs is not None else np.zeros((0, 3), np.float32)
+    if len(skin) < MIN_SEED_PIXELS:
+        skin = hair
+    if len(skin) < MIN_SEED_PIXELS or len(cloth) < MIN_SEED_PIXELS:
         return None
-    return ColourModels(GaussianMixture.fit(np.concatenate(skin_px), 4, seed=seed),
-                        GaussianMixture.fit(np.concatenate(cloth_px), 6, seed=seed + 1))
+    return ColourModels(GaussianMixture.fit(skin, 4, seed=seed, min_variance=SKIN_MIN_VARIANCE),
+                        GaussianMixture.fit(cloth, 6, seed=seed + 1),
+                        GaussianMixture.fit(hair, 4, seed=seed + 2)
+                        if len(hair) >= MIN_SEED_PIXELS else None)
+
+
+def head_zone(parts: np.ndarray | None, shape: tuple[int, int]) -> np.ndarray:
+    """(H, W) bool: the fitted head grown by about its width, where hair may be."""
+    if parts is None:
+        return np.zeros(shape, bool)
+    head = (parts == PART["head"]).astype(np.uint8)
+    if not head.any():
+        return head > 0
+    radius = max(2, int(np.sqrt(head.sum()) * 0.6))
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+    return cv2.dilate(head, k) > 0
 
 
 def prior_map(person: np.ndarray, parts: np.ndarray | None) -> np.ndarray:
@@ -137,23 +197,19 @@ def prior_map(person: np.ndarray, parts: np.ndarray | None) -> np.ndarray:
         prior[parts == part] = value
     outside = person & (parts == 0)
     prior[outside] = OUTSIDE_BODY_PRIOR
-    head = (parts == PART["head"]).astype(np.uint8)
-    if head.any():
-        radius = max(2, int(np.sqrt(head.sum()) * 0.6))
-        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
-        near = (cv2.dilate(head, k) > 0) & outside
-        prior[near] = NEAR_HEAD_PRIOR
+    prior[outside & head_zone(parts, person.shape)] = NEAR_HEAD_PRIOR
     return prior
 
 
 def parse_frame(rgb: np.ndarray, person: np.ndarray, models: ColourModels | None,
-                prior: np.ndarray, vote: np.ndarray | None = None
-                ) -> tuple[np.ndarray, np.ndarray]:
+                prior: np.ndarray, vote: np.ndarray | None = None,
+                near_head: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Label one frame.
 
     Args:
         rgb: (H, W, 3) uint8; person: (H, W) bool; prior: (H, W) float32 log-odds;
-        vote: optional (H, W) float32 log-odds of the temporal vote (0 = no opinion).
+        vote: optional (H, W) float32 log-odds of the temporal vote (0 = no opinion);
+        near_head: optional (H, W) bool where hair counts as body (`head_zone`).
     Returns:
         labels (H, W) uint8 in {0, 1, 2} and P(cloth) (H, W) float32 (0 outside).
     """
@@ -172,7 +228,8 @@ def parse_frame(rgb: np.ndarray, person: np.ndarray, models: ColourModels | None
         unary += VOTE_WEIGHT * vote[y0:y1, x0:x1]
     if models is not None:
         crop = rgb[y0:y1, x0:x1]
-        unary[inside] += models.log_odds(lab_features(crop[inside]))
+        zone = None if near_head is None else near_head[y0:y1, x0:x1][inside]
+        unary[inside] += models.log_odds(lab_features(crop[inside]), zone)
     guide = np.ascontiguousarray(rgb[y0:y1, x0:x1])
     radius = max(1, int(round(0.012 * max(y1 - y0, x1 - x0))))
     q = _sigmoid(unary)
@@ -230,11 +287,25 @@ def face_votes(face_ids: list[np.ndarray], labels_crop: list[np.ndarray],
     return np.log((cloth + 1.0) / (body + 1.0)).astype(np.float32)
 
 
-def refit_models(images, labels, probs, seed: int = 0) -> ColourModels | None:
-    """Colour models from every frame's confident labels (the EM-style second round)."""
-    skins = [(lab == LABEL_BODY) & (p < 0.5 - CONFIDENT) for lab, p in zip(labels, probs)]
+def refit_models(images, labels, probs, near_heads, models: ColourModels | None,
+                 seed: int = 0) -> ColourModels | None:
+    """Colour models from every frame's confident labels (the EM-style second round):
+    skin from body pixels away from the head, hair from those next to it (`near_heads`:
+    per frame (H, W) bool), clothing from clothing pixels. A model with too few pixels
+    stays as it was in `models` (a clothed person may show no skin below the head)."""
+    body = [(lab == LABEL_BODY) & (p < 0.5 - CONFIDENT) for lab, p in zip(labels, probs)]
     cloths = [(lab == LABEL_CLOTH) & (p > 0.5 + CONFIDENT) for lab, p in zip(labels, probs)]
-    return fit_colour_models(images, skins, cloths, seed)
+    skins = [b & ~z for b, z in zip(body, near_heads)]
+    hairs = [b & z for b, z in zip(body, near_heads)]
+    if models is None:
+        return fit_colour_models(images, skins, cloths, hairs, seed)
+
+    def refit(masks, old, components, offset, floor=MIN_VARIANCE):
+        px = _pooled(images, masks)
+        return (GaussianMixture.fit(px, components, seed=seed + offset, min_variance=floor)
+                if len(px) >= MIN_SEED_PIXELS else old)
+    return ColourModels(refit(skins, models.skin, 4, 0, SKIN_MIN_VARIANCE),
+                        refit(cloths, models.cloth, 6, 1), refit(hairs, models.hair, 4, 2))
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:

@@ -112,22 +112,22 @@ def parse_all(frames, masks, det: Detections, maps: BodyMaps, face_part: np.ndar
     """Label every frame. Returns (labels (N, H, W) uint8, probs (N, H, W) float16, models)."""
     size = masks.shape[1:]
     if models is None:
-        skins, cloths = [], []
-        for i in range(len(frames)):
-            skin, cloth = P.seed_masks(masks[i], maps.frame_parts(face_part, i, size),
-                                       det.face_box[i], float(det.face_score[i]),
-                                       det.landmarks[i][LM.MEDIAPIPE_INDEX],
-                                       det.visibility[i][LM.MEDIAPIPE_INDEX])
-            skins.append(skin)
-            cloths.append(cloth)
-        models = P.fit_colour_models(frames, skins, cloths, seed)
+        seeds = [P.seed_masks(masks[i], maps.frame_parts(face_part, i, size),
+                              det.face_box[i], float(det.face_score[i]),
+                              det.landmarks[i][LM.MEDIAPIPE_INDEX],
+                              det.visibility[i][LM.MEDIAPIPE_INDEX])
+                 for i in range(len(frames))]
+        skins, cloths, hairs = (list(m) for m in zip(*seeds))
+        models = P.fit_colour_models(frames, skins, cloths, hairs, seed)
     labels = np.zeros(masks.shape, np.uint8)
     probs = np.zeros(masks.shape, np.float16)
     for i, rgb in enumerate(frames):
         progress.step(stage, i, len(frames))
-        prior = P.prior_map(masks[i], maps.frame_parts(face_part, i, size))
+        parts = maps.frame_parts(face_part, i, size)
+        prior = P.prior_map(masks[i], parts)
         vote = None if votes is None else maps.frame_face_values(votes, i, size)
-        labels[i], probs[i] = P.parse_frame(rgb, masks[i], models, prior, vote)
+        labels[i], probs[i] = P.parse_frame(rgb, masks[i], models, prior, vote,
+                                            P.head_zone(parts, size))
     return labels, probs, models
 
 
@@ -143,7 +143,10 @@ def parse_sequence(frames, masks, det: Detections, maps: BodyMaps, body, progres
                                       seed)
     if not temporal:
         return labels, probs
-    models = P.refit_models(frames, labels, probs.astype(np.float32), seed) or models
+    near_heads = [P.head_zone(maps.frame_parts(face_part, i, masks.shape[1:]), masks.shape[1:])
+                  for i in range(len(frames))]
+    models = P.refit_models(frames, labels, probs.astype(np.float32), near_heads, models,
+                            seed) or models
     crops = maps.view.crop(labels, interpolation=cv2.INTER_NEAREST)
     votes = P.face_votes(list(maps.face_ids), list(crops), len(face_part))
     labels, probs, _ = parse_all(frames, masks, det, maps, face_part, progress, stage, seed,

@@ -76,11 +76,14 @@ def test_parsing_recovers_the_known_labels(scene):
     truth, parts = scene["truth"], scene["parts"]
     person = truth > 0
     conf = np.ones(len(scene["landmarks"]), np.float32)
-    skin, cloth = P.seed_masks(person, parts, _face_box(parts), 0.9, scene["landmarks"], conf)
+    skin, cloth, hair = P.seed_masks(person, parts, _face_box(parts), 0.9, scene["landmarks"],
+                                     conf)
     assert skin.any() and cloth.any()
     assert (truth[skin] == 1).mean() > 0.95 and (truth[cloth] == 2).mean() > 0.95
-    models = P.fit_colour_models([scene["rgb"]], [skin], [cloth])
-    labels, prob = P.parse_frame(scene["rgb"], person, models, P.prior_map(person, parts))
+    assert not (hair & skin).any() and (truth[hair] == 1).all()
+    models = P.fit_colour_models([scene["rgb"]], [skin], [cloth], [hair])
+    labels, prob = P.parse_frame(scene["rgb"], person, models, P.prior_map(person, parts),
+                                 near_head=P.head_zone(parts, person.shape))
     assert np.array_equal(labels > 0, person)
     assert iou(labels == 2, truth == 2) > 0.9
     assert iou(labels == 1, truth == 1) > 0.85
@@ -92,7 +95,7 @@ def test_colour_alone_without_a_body_prior(scene):
     person = truth > 0
     conf = np.ones(len(scene["landmarks"]), np.float32)
     box = _face_box(scene["parts"])
-    skin, cloth = P.seed_masks(person, None, box, 0.9, scene["landmarks"], conf)
+    skin, cloth, _ = P.seed_masks(person, None, box, 0.9, scene["landmarks"], conf)
     models = P.fit_colour_models([scene["rgb"]], [skin], [cloth])
     labels, _ = P.parse_frame(scene["rgb"], person, models, np.zeros(person.shape, np.float32))
     assert iou(labels == 2, truth == 2) > 0.85
