@@ -64,7 +64,7 @@ def normal_loss(rendered: torch.Tensor, target: torch.Tensor, valid: torch.Tenso
 
 
 def hmsdf_label_loss(rendered_hm: torch.Tensor, labels: torch.Tensor, covered: torch.Tensor,
-                     clamp: float) -> torch.Tensor:
+                     clamp: float, band: int = 0) -> torch.Tensor:
     """Rendered hmSDF against the clothing/body labels, L1, half weight each side.
 
     The whole watertight surface is rendered at once, so the label a pixel sees is the label
@@ -76,11 +76,23 @@ def hmsdf_label_loss(rendered_hm: torch.Tensor, labels: torch.Tensor, covered: t
         labels: (B, H, W) int64 label map (0 background, BODY, CLOTH), nearest-resampled.
         covered: (B, H, W) bool, pixels the rendering covers.
         clamp: target magnitude: clothing pixels aim at +clamp, body pixels at -clamp.
+        band: pixels within this many (Chebyshev distance) of the other label are left out:
+            an estimated parsing is least sure at the seam between garment and skin.
     """
     cloth = covered & (labels == CLOTH)
     body = covered & (labels == BODY)
+    if band > 0:
+        cloth, body = (cloth & ~_near(labels == BODY, band),
+                       body & ~_near(labels == CLOTH, band))
     return 0.5 * (_masked_mean((rendered_hm - clamp).abs(), cloth)
                   + _masked_mean((rendered_hm + clamp).abs(), body))
+
+
+def _near(mask: torch.Tensor, radius: int) -> torch.Tensor:
+    """(B, H, W) bool: within `radius` pixels (a square) of a True pixel of `mask`."""
+    grown = torch.nn.functional.max_pool2d(mask[:, None].float(), 2 * radius + 1, stride=1,
+                                           padding=radius)
+    return grown[:, 0] > 0
 
 
 def skin_loss(verts: torch.Tensor, hm: torch.Tensor, closest: torch.Tensor,

@@ -70,6 +70,7 @@ class LossWeights:
     rgb: float
     normal: float
     hmsdf: float
+    hmsdf_band: int
     eikonal: float
     hole_opening: float
     hole_regularization: float
@@ -162,6 +163,8 @@ def _validate(s: TemplateSettings) -> None:
         (all(getattr(s.weights, f.name) >= 0 for f in dataclasses.fields(s.weights)),
          "loss weights must be non-negative"),
         (s.weights.skin_reach > 0, "weights.skin_reach must be positive (metres)"),
+        (float(s.weights.hmsdf_band).is_integer(),
+         "weights.hmsdf_band must be a whole number of pixels"),
         (s.extract.clearance > 0, "extract.clearance must be positive"),
         (s.extract.seen_frames >= 0 and s.extract.seen_rings >= 0,
          "extract.seen_frames and extract.seen_rings must be >= 0"),

@@ -333,7 +333,7 @@ class TemplateStage(OptimizedStage):
         if index >= o.hmsdf_start * self.settings.steps:
             if w.hmsdf > 0:
                 terms["hmsdf"] = L.hmsdf_label_loss(images["hm"], t["labels"], covered,
-                                                    o.hmsdf_clamp)
+                                                    o.hmsdf_clamp, int(w.hmsdf_band))
             if w.hole_opening > 0 and field_terms:
                 terms["hole_opening"] = L.hole_opening_loss(surf.hm, w.hole_opening_margin)
             if w.hole_regularization > 0 and field_terms:

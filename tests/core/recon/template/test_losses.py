@@ -38,6 +38,23 @@ def test_hmsdf_label_loss_is_occlusion_aware_and_trains_both_sides():
     assert g[1, 0] == 0 and g[1, 1] == 0                        # background, uncovered
 
 
+def test_hmsdf_label_band_leaves_out_the_seam_only():
+    # Columns 0-3 clothing, 4-7 body, a background row below: with band 1 the columns 3
+    # and 4 next to the seam drop out; the background next to clothing does not matter.
+    labels = torch.full((1, 4, 8), CLOTH)
+    labels[0, :, 4:] = BODY
+    labels[0, 3] = 0
+    covered = torch.ones(1, 4, 8, dtype=torch.bool)
+    hm = torch.zeros(1, 4, 8, requires_grad=True)
+    L.hmsdf_label_loss(hm, labels, covered, clamp=1.0, band=1).backward()
+    trained = hm.grad[0] != 0
+    assert trained[:3, [0, 1, 2, 5, 6, 7]].all()
+    assert not trained[:, 3:5].any() and not trained[3].any()
+    hm.grad = None
+    L.hmsdf_label_loss(hm, labels, covered, clamp=1.0, band=2).backward()
+    assert (hm.grad[0] != 0)[:3].sum(1).tolist() == [4, 4, 4]   # columns 0, 1, 6, 7
+
+
 def test_hole_terms_follow_the_paper():
     hm = torch.tensor([-0.5, 0.0, 0.05, 0.5], requires_grad=True)
     opening = L.hole_opening_loss(hm)                           # only hm >= 0 counts
