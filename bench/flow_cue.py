@@ -3,7 +3,7 @@
     .venv/bin/python bench/flow_cue.py SEQ RESULT [--every 2]
 
 For frame pairs (t, t + 1), t = 0, every, 2 every, ...: OpenCV's Farneback flow between the
-two input images (stage 2's, `core/recon/detail/flow.py`), read at the garment's vertices
+two input images (stage 2's, `core/recon/shared/flow.py`), read at the garment's vertices
 that face the camera and project onto clothing pixels of the input mask at t, against the
 image motion of the same vertices (their projection at t + 1 minus at t) in the ground truth
 (how well the flow measures the motion) and in the result (how far the result's motion is
@@ -27,7 +27,7 @@ from d3human_addon.core.geometry.normals import vertex_normals  # noqa: E402
 from d3human_addon.core.io.layout import LABEL_CLOTH  # noqa: E402
 from d3human_addon.core.io.ply import read_mesh  # noqa: E402
 from d3human_addon.core.io.sequence import Sequence, load_sequence  # noqa: E402
-from d3human_addon.core.recon.detail.flow import farneback  # noqa: E402
+from d3human_addon.core.recon.shared.flow import farneback  # noqa: E402
 from d3human_addon.core.render.camera import Camera  # noqa: E402
 
 FACING = 0.3  # cosine between the normal and the view ray below which a vertex is left out

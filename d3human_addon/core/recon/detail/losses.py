@@ -208,17 +208,3 @@ def label_mask_loss(person: torch.Tensor, cloth: torch.Tensor, target_person: to
     target_body = (labels == body_label).to(person.dtype)
     return ((person - target_person) ** 2).mean() + 0.5 * (
         ((cloth - target_cloth) ** 2).mean() + ((person - cloth - target_body) ** 2).mean())
-
-
-def flow_loss(predicted: torch.Tensor, observed: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Mean over `mask` of the Charbonnier penalty sqrt(|d|^2 + 1) - 1 of d = predicted -
-    observed image motion, in pixels: quadratic under a pixel, linear beyond it, so the
-    flow's own failures (occlusions, textureless cloth) pull with a bounded force.
-
-    Args:
-        predicted, observed: (B, H, W, 2) pixels.  mask: (B, H, W) bool.
-    """
-    if not bool(mask.any()):
-        return predicted.sum() * 0.0
-    d = (predicted - observed)[mask]
-    return ((d.square().sum(-1) + 1.0).sqrt() - 1.0).mean()

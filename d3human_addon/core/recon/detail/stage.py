@@ -28,6 +28,7 @@ from ...io.result import load_result
 from ...render.lighting import SphericalHarmonicsLight
 from ...spacing import evenly_spaced
 from ...tasks import Event
+from ..shared.flow import FlowTargets, flow_loss
 from ..shared.frames import frame_schedule
 from ..shared.optimized import OptimizedStage
 from ..shared.pose import MotionRefiner, knot_spacing, refined_bones, write_motion
@@ -39,7 +40,6 @@ from . import losses as D
 from .collision import resolve_penetrations
 from .deform import DetailModel
 from .evaluation import frame_errors, normal_panels
-from .flow import FlowTargets
 from .outputs import (DetailRecord, write_detail_frames, write_detail_previews,
                       write_detail_record, write_offsets)
 from .perceptual import find_mobilenet_weights, make_normal_feature_loss
@@ -258,7 +258,7 @@ class DetailStage(OptimizedStage):
                                                  frags.faces)
         mask = (frags.mask & (images["cloth"] > 0.5)
                 & (self.targets.labels(frames) == LABEL_CLOTH) & (frames < last)[:, None, None])
-        return D.flow_loss(predicted, self.flows(frames), mask)
+        return flow_loss(predicted, self.flows(frames), mask)
 
     def normal_feature_loss(self, frames: torch.Tensor, normals: torch.Tensor,
                             batch: dict) -> torch.Tensor:

@@ -71,6 +71,7 @@ class LossWeights:
     normal: float
     hmsdf: float
     hmsdf_band: int
+    flow: float
     eikonal: float
     hole_opening: float
     hole_regularization: float

@@ -28,6 +28,7 @@ from ...geometry.tetgrid import TetGrid, build_band_grid
 from ...render.shading import rasterize_mesh, vertex_normals
 from ...spacing import evenly_spaced
 from ...tasks import Event
+from ..shared.flow import FlowTargets, flow_loss
 from ..shared.frames import diverse_frames, frame_schedule, pose_view_features
 from ..shared.optimized import OptimizedStage
 from ..shared.pose import MotionRefiner, knot_spacing, refined_bones, write_motion
@@ -41,7 +42,7 @@ from .outputs import (Rig, RunRecord, write_frames, write_overlays, write_templa
                       write_templates)
 from .settings import TemplateSettings
 
-LOSS_NAMES = ("total", "mask", "rgb", "normal", "hmsdf", "eikonal", "hole_opening",
+LOSS_NAMES = ("total", "mask", "rgb", "normal", "hmsdf", "flow", "eikonal", "hole_opening",
               "hole_regularization", "pose_prior", "skin")
 # Share of projected body-model vertices that must land on the person masks (all frames).
 MIN_MASK_AGREEMENT = 0.5
@@ -70,6 +71,8 @@ class TemplateStage(OptimizedStage):
         torch.manual_seed(settings.seed)
         self.generator = torch.Generator().manual_seed(settings.seed)
         self.targets = data.targets(settings.resolution)
+        self.flows = (FlowTargets(self.targets.image, self.targets.frames, self.device)
+                      if settings.weights.flow > 0 else None)
         self.use_normals = settings.weights.normal > 0 and self.targets.has_normals
         self.body = data.body()
         self.motion = data.motion
@@ -290,6 +293,8 @@ class TemplateStage(OptimizedStage):
         images = self._render(surf, posed, frames)
         terms = self._losses(surf, images, frames, index, field_terms)
         w = self.settings.weights
+        if w.flow > 0:
+            terms["flow"] = self._flow_loss(surf, posed, images["frags"], frames)
         total = sum(getattr(w, k) * v for k, v in terms.items())
         return self._take_step(total, terms, started)
 
@@ -305,9 +310,27 @@ class TemplateStage(OptimizedStage):
                                             frags.faces)
         covered = frags.mask
         visible_faces = frags.rast[..., 3].detach().long().reshape(-1)
-        return {"covered": covered, "silhouette": silhouette(frags), "hm": attr[..., 0],
+        return {"frags": frags, "covered": covered, "silhouette": silhouette(frags),
+                "hm": attr[..., 0],
                 "albedo": attr[..., 1:4], "normals": attr[..., 4:7] if self.use_normals else None,
                 "visible_faces": torch.unique(visible_faces[visible_faces > 0]) - 1}
+
+    def _flow_loss(self, surf, posed: torch.Tensor, frags, frames: torch.Tensor) -> torch.Tensor:
+        """`flow_loss` on the person: the image motion of the surface each pixel shows, from
+        its frame to the next (the template posed in both frames with the refined motion,
+        projected, interpolated over this frame's rasterization), against the input's
+        optical flow, on covered pixels of the person; the clip's last frame has no pair."""
+        f = frames.to(self.device)
+        last = self.targets.frames - 1
+        following = (f + 1).clamp(max=last)
+        posed_next = linear_blend_skinning(surf.verts, surf.skin_w,
+                                           self.refiner.bone_transforms(following), surf.skin_idx)
+        here = self.targets.camera[f].world_to_pixels(posed)
+        there = self.targets.camera[following].world_to_pixels(posed_next)
+        predicted = frags.rasterizer.interpolate((there - here).contiguous(), frags.rast,
+                                                 frags.faces)
+        mask = frags.mask & (self.targets.person(f) > 0.5) & (f < last)[:, None, None]
+        return flow_loss(predicted, self.flows(f), mask)
 
     def _losses(self, surf, images: dict, frames: torch.Tensor, index: int,
                 field_terms: bool = True) -> dict:

@@ -228,7 +228,7 @@ def _checker(size=96, square=8, shift=(0, 0)):
 
 
 def test_farneback_measures_a_pattern_moved_by_known_pixels():
-    from d3human_addon.core.recon.detail.flow import farneback
+    from d3human_addon.core.recon.shared.flow import farneback
 
     flow = farneback(_checker(), _checker(shift=(2, -1)))
     interior = flow[24:72, 24:72].reshape(-1, 2)
@@ -236,7 +236,7 @@ def test_farneback_measures_a_pattern_moved_by_known_pixels():
 
 
 def test_flow_targets_cache_the_next_frame_and_leave_the_last_at_zero():
-    from d3human_addon.core.recon.detail.flow import FlowTargets
+    from d3human_addon.core.recon.shared.flow import FlowTargets
 
     images = torch.from_numpy(np.stack([_checker(shift=(k, 0)) for k in range(3)]))
     calls = []
@@ -258,9 +258,11 @@ def test_flow_loss_is_charbonnier_over_the_mask_only():
     predicted = torch.zeros(1, 2, 2, 2, requires_grad=True)
     observed = torch.tensor([[[[3.0, 4.0], [0.0, 0.0]], [[100.0, 0.0], [0.0, 0.0]]]])
     mask = torch.tensor([[[True, True], [False, True]]])
-    loss = D.flow_loss(predicted, observed, mask)
+    from d3human_addon.core.recon.shared.flow import flow_loss
+
+    loss = flow_loss(predicted, observed, mask)
     assert loss.item() == pytest.approx(((26 ** 0.5 - 1) + 0 + 0) / 3)
     loss.backward()
     assert float(predicted.grad[0, 1, 0].abs().sum()) == 0.0    # masked out, however far off
     assert (predicted.grad[0, 0, 0] < 0).all()                  # pulled towards (3, 4)
-    assert D.flow_loss(predicted, observed, torch.zeros(1, 2, 2, dtype=bool)).item() == 0.0
+    assert flow_loss(predicted, observed, torch.zeros(1, 2, 2, dtype=bool)).item() == 0.0

@@ -361,3 +361,31 @@ def test_skin_term_brings_an_inflated_template_back_to_the_body_model(small_sequ
     assert before > 0.008 and after < 0.5 * before, (before, after)
     before, after, losses = skin_gap(0.0)
     assert "skin" not in losses and after == pytest.approx(before, abs=1e-6)
+
+
+def test_flow_term_pulls_the_motion_towards_the_video_and_is_off_by_default(small_sequence):
+    """With only `weights.flow` on, steps lower the flow term over every frame pair at once
+    (its gradient reaches the motion residuals and the field through both frames'
+    projections); the quick profile computes no flow."""
+    assert TemplateStage(stage_input(small_sequence),
+                         load_settings("quick", dict(SMALL, steps=2))).flows is None
+    off = {name: 0.0 for name in ("mask", "rgb", "normal", "hmsdf", "eikonal", "hole_opening",
+                                  "hole_regularization", "pose_prior")}
+    stage = TemplateStage(stage_input(small_sequence),
+                          load_settings("quick", dict(SMALL, steps=30, seed=0,
+                                                      weights=dict(off, flow=1.0))))
+    every = torch.arange(stage.targets.frames)
+
+    def flow_term():
+        with torch.no_grad():
+            surf = stage.field.surface()
+            posed = linear_blend_skinning(surf.verts, surf.skin_w,
+                                          stage.refiner.bone_transforms(every), surf.skin_idx)
+            frags = stage._render(surf, posed, every)["frags"]
+            return float(stage._flow_loss(surf, posed, frags, every))
+
+    before = flow_term()
+    assert before > 0
+    for i in range(30):
+        assert "flow" in stage.step(i)
+    assert flow_term() < 0.95 * before

@@ -1,6 +1,7 @@
-"""Optical flow between consecutive input frames, the evidence of where a garment moves inside
+"""Optical flow between consecutive input frames, the evidence of where a surface moves inside
 its silhouette (a skirt that lags a turn moves along the view ray at its silhouette's edges,
-so the masks do not show it; its pattern's motion does: docs/detail.md, "Model").
+so the masks do not show it; its pattern's motion does: docs/detail.md, "Model"), and the
+loss of a rendered surface's image motion against it (both stages' `weights.flow`).
 
 Farneback's dense flow (OpenCV, already a dependency) on the stage's working images; a flow
 field is computed when a frame first needs it and kept while the whole clip's fields fit in
@@ -55,3 +56,17 @@ class FlowTargets:
                     self.cache[f] = flow
             out.append(flow)
         return torch.stack(out)
+
+
+def flow_loss(predicted: torch.Tensor, observed: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean over `mask` of the Charbonnier penalty sqrt(|d|^2 + 1) - 1 of d = predicted -
+    observed image motion, in pixels: quadratic under a pixel, linear beyond it, so the
+    flow's own failures (occlusions, textureless cloth) pull with a bounded force.
+
+    Args:
+        predicted, observed: (B, H, W, 2) pixels.  mask: (B, H, W) bool.
+    """
+    if not bool(mask.any()):
+        return predicted.sum() * 0.0
+    d = (predicted - observed)[mask]
+    return ((d.square().sum(-1) + 1.0).sqrt() - 1.0).mean()
