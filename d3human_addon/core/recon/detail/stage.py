@@ -28,7 +28,7 @@ from ...io.result import load_result
 from ...render.lighting import SphericalHarmonicsLight
 from ...spacing import evenly_spaced
 from ...tasks import Event
-from ..shared.flow import FlowTargets, flow_loss
+from ..shared.flow import FlowTargets, flow_loss, rendered_motion
 from ..shared.frames import frame_schedule
 from ..shared.optimized import OptimizedStage
 from ..shared.pose import MotionRefiner, knot_spacing, refined_bones, write_motion
@@ -245,19 +245,16 @@ class DetailStage(OptimizedStage):
         its frame to the next (the templates posed in both frames, projected, interpolated
         over this frame's rasterization), against the input's optical flow, on pixels that
         the input labels clothing and the rendering covers with clothing."""
-        last = self.targets.frames - 1
-        following = (frames + 1).clamp(max=last)
+        following, has_next = self.flows.following(frames)
         transforms = (self.refiner.bone_transforms(following) if self.refining
                       else self.base_transforms[following])
         cloth_next, body_next, _ = self.posed(following, transforms=transforms)
-        here = self.targets.camera[frames].world_to_pixels(torch.cat([body, cloth], 1))
-        there = self.targets.camera[following].world_to_pixels(
-            torch.cat([body_next, cloth_next], 1))
         frags = images["frags"]
-        predicted = frags.rasterizer.interpolate((there - here).contiguous(), frags.rast,
-                                                 frags.faces)
+        predicted = rendered_motion(frags, self.targets.camera, frames, following,
+                                    torch.cat([body, cloth], 1),
+                                    torch.cat([body_next, cloth_next], 1))
         mask = (frags.mask & (images["cloth"] > 0.5)
-                & (self.targets.labels(frames) == LABEL_CLOTH) & (frames < last)[:, None, None])
+                & (self.targets.labels(frames) == LABEL_CLOTH) & has_next[:, None, None])
         return flow_loss(predicted, self.flows(frames), mask)
 
     def normal_feature_loss(self, frames: torch.Tensor, normals: torch.Tensor,

@@ -39,6 +39,12 @@ class FlowTargets:
         self.images, self.frames, self.device = images, frames, device
         self.cache: dict[int, torch.Tensor] = {}
 
+    def following(self, frames: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each frame's next frame ((B,) int64, the last frame its own) and whether it has
+        one ((B,) bool: the clip's last frame has no pair)."""
+        last = self.frames - 1
+        return (frames + 1).clamp(max=last), frames < last
+
     def __call__(self, frames: torch.Tensor) -> torch.Tensor:
         """(B, H, W, 2) float32 flow of frames ((B,) int64) to their next frame; zero for the
         clip's last frame, which has none."""
@@ -56,6 +62,17 @@ class FlowTargets:
                     self.cache[f] = flow
             out.append(flow)
         return torch.stack(out)
+
+
+def rendered_motion(frags, camera, frames: torch.Tensor, following: torch.Tensor,
+                    points: torch.Tensor, points_next: torch.Tensor) -> torch.Tensor:
+    """(B, H, W, 2) pixels: the image motion of the surface each pixel of `frags` shows,
+    from `frames` to `following`: its points posed in both ((B, V, 3) each, the vertices
+    `frags` rasterized, in the same order), projected with `camera` (indexed by frame) and
+    interpolated over this frame's rasterization."""
+    here = camera[frames].world_to_pixels(points)
+    there = camera[following].world_to_pixels(points_next)
+    return frags.rasterizer.interpolate((there - here).contiguous(), frags.rast, frags.faces)
 
 
 def flow_loss(predicted: torch.Tensor, observed: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

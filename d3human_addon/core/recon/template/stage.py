@@ -28,7 +28,7 @@ from ...geometry.tetgrid import TetGrid, build_band_grid
 from ...render.shading import rasterize_mesh, vertex_normals
 from ...spacing import evenly_spaced
 from ...tasks import Event
-from ..shared.flow import FlowTargets, flow_loss
+from ..shared.flow import FlowTargets, flow_loss, rendered_motion
 from ..shared.frames import diverse_frames, frame_schedule, pose_view_features
 from ..shared.optimized import OptimizedStage
 from ..shared.pose import MotionRefiner, knot_spacing, refined_bones, write_motion
@@ -321,15 +321,11 @@ class TemplateStage(OptimizedStage):
         projected, interpolated over this frame's rasterization), against the input's
         optical flow, on covered pixels of the person; the clip's last frame has no pair."""
         f = frames.to(self.device)
-        last = self.targets.frames - 1
-        following = (f + 1).clamp(max=last)
+        following, has_next = self.flows.following(f)
         posed_next = linear_blend_skinning(surf.verts, surf.skin_w,
                                            self.refiner.bone_transforms(following), surf.skin_idx)
-        here = self.targets.camera[f].world_to_pixels(posed)
-        there = self.targets.camera[following].world_to_pixels(posed_next)
-        predicted = frags.rasterizer.interpolate((there - here).contiguous(), frags.rast,
-                                                 frags.faces)
-        mask = frags.mask & (self.targets.person(f) > 0.5) & (f < last)[:, None, None]
+        predicted = rendered_motion(frags, self.targets.camera, f, following, posed, posed_next)
+        mask = frags.mask & (self.targets.person(f) > 0.5) & has_next[:, None, None]
         return flow_loss(predicted, self.flows(f), mask)
 
     def _losses(self, surf, images: dict, frames: torch.Tensor, index: int,
