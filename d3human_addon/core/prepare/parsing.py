@@ -161,6 +161,19 @@ def _pooled(images, masks) -> np.ndarray:
     return np.concatenate(px) if px else np.zeros((0, 3), np.float32)
 
 
+# Per model: mixture components, seed offset and variance floor.
+MIXTURES = {"skin": (4, 0, SKIN_MIN_VARIANCE), "cloth": (6, 1, MIN_VARIANCE),
+            "hair": (4, 2, MIN_VARIANCE)}
+
+
+def _mixture(kind: str, px: np.ndarray, seed: int) -> GaussianMixture | None:
+    """The `kind` model fitted to (S, 3) Lab pixels; None with fewer than MIN_SEED_PIXELS."""
+    components, offset, floor = MIXTURES[kind]
+    if len(px) < MIN_SEED_PIXELS:
+        return None
+    return GaussianMixture.fit(px, components, seed=seed + offset, min_variance=floor)
+
+
 def fit_colour_models(images, skins, cloths, hairs=None, seed: int = 0) -> ColourModels | None:
     """Mixtures from seed pixels pooled over frames; None without enough clothing or body
     seeds. No face in any frame: the head's colours stand for the skin's too."""
@@ -170,10 +183,8 @@ def fit_colour_models(images, skins, cloths, hairs=None, seed: int = 0) -> Colou
         skin = hair
     if len(skin) < MIN_SEED_PIXELS or len(cloth) < MIN_SEED_PIXELS:
         return None
-    return ColourModels(GaussianMixture.fit(skin, 4, seed=seed, min_variance=SKIN_MIN_VARIANCE),
-                        GaussianMixture.fit(cloth, 6, seed=seed + 1),
-                        GaussianMixture.fit(hair, 4, seed=seed + 2)
-                        if len(hair) >= MIN_SEED_PIXELS else None)
+    return ColourModels(_mixture("skin", skin, seed), _mixture("cloth", cloth, seed),
+                        _mixture("hair", hair, seed))
 
 
 def head_zone(parts: np.ndarray | None, shape: tuple[int, int]) -> np.ndarray:
@@ -299,13 +310,9 @@ def refit_models(images, labels, probs, near_heads, models: ColourModels | None,
     hairs = [b & z for b, z in zip(body, near_heads)]
     if models is None:
         return fit_colour_models(images, skins, cloths, hairs, seed)
-
-    def refit(masks, old, components, offset, floor=MIN_VARIANCE):
-        px = _pooled(images, masks)
-        return (GaussianMixture.fit(px, components, seed=seed + offset, min_variance=floor)
-                if len(px) >= MIN_SEED_PIXELS else old)
-    return ColourModels(refit(skins, models.skin, 4, 0, SKIN_MIN_VARIANCE),
-                        refit(cloths, models.cloth, 6, 1), refit(hairs, models.hair, 4, 2))
+    return ColourModels(*(_mixture(kind, _pooled(images, masks), seed) or getattr(models, kind)
+                          for kind, masks in (("skin", skins), ("cloth", cloths),
+                                              ("hair", hairs))))
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:

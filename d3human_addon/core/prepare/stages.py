@@ -109,7 +109,8 @@ def render_body_maps(fitter: BodyFitter, boxes: np.ndarray, size: tuple[int, int
 def parse_all(frames, masks, det: Detections, maps: BodyMaps, face_part: np.ndarray,
               progress: Progress, stage: str, seed: int = 0, votes: np.ndarray | None = None,
               models: P.ColourModels | None = None):
-    """Label every frame. Returns (labels (N, H, W) uint8, probs (N, H, W) float16, models)."""
+    """Label every frame. Returns labels (N, H, W) uint8, probs (N, H, W) float16, the
+    models, and per frame the (H, W) bool head zone where hair counts as body."""
     size = masks.shape[1:]
     if models is None:
         seeds = [P.seed_masks(masks[i], maps.frame_parts(face_part, i, size),
@@ -121,14 +122,15 @@ def parse_all(frames, masks, det: Detections, maps: BodyMaps, face_part: np.ndar
         models = P.fit_colour_models(frames, skins, cloths, hairs, seed)
     labels = np.zeros(masks.shape, np.uint8)
     probs = np.zeros(masks.shape, np.float16)
+    zones = []
     for i, rgb in enumerate(frames):
         progress.step(stage, i, len(frames))
         parts = maps.frame_parts(face_part, i, size)
         prior = P.prior_map(masks[i], parts)
         vote = None if votes is None else maps.frame_face_values(votes, i, size)
-        labels[i], probs[i] = P.parse_frame(rgb, masks[i], models, prior, vote,
-                                            P.head_zone(parts, size))
-    return labels, probs, models
+        zones.append(P.head_zone(parts, size))
+        labels[i], probs[i] = P.parse_frame(rgb, masks[i], models, prior, vote, zones[-1])
+    return labels, probs, models, zones
 
 
 def parse_sequence(frames, masks, det: Detections, maps: BodyMaps, body, progress: Progress,
@@ -139,16 +141,14 @@ def parse_sequence(frames, masks, det: Detections, maps: BodyMaps, body, progres
     Returns labels (N, H, W) uint8 and P(cloth) (N, H, W) float16.
     """
     face_part = face_parts(body).numpy()
-    labels, probs, models = parse_all(frames, masks, det, maps, face_part, progress, stage,
-                                      seed)
+    labels, probs, models, zones = parse_all(frames, masks, det, maps, face_part, progress,
+                                             stage, seed)
     if not temporal:
         return labels, probs
-    near_heads = [P.head_zone(maps.frame_parts(face_part, i, masks.shape[1:]), masks.shape[1:])
-                  for i in range(len(frames))]
-    models = P.refit_models(frames, labels, probs.astype(np.float32), near_heads, models,
+    models = P.refit_models(frames, labels, probs.astype(np.float32), zones, models,
                             seed) or models
     crops = maps.view.crop(labels, interpolation=cv2.INTER_NEAREST)
     votes = P.face_votes(list(maps.face_ids), list(crops), len(face_part))
-    labels, probs, _ = parse_all(frames, masks, det, maps, face_part, progress, stage, seed,
-                                 votes=votes, models=models)
+    labels, probs, _, _ = parse_all(frames, masks, det, maps, face_part, progress, stage, seed,
+                                    votes=votes, models=models)
     return labels, probs
