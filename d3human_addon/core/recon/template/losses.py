@@ -11,6 +11,7 @@ import torch
 
 from ...geometry.hmsdf import BODY, CLOTH
 from ...geometry.tetgrid import TetGrid
+from .hull import dilate_masks
 
 # Huber transition of the hole terms, in hmSDF units (hmSDF lives in [-clamp, clamp]).
 HUBER_DELTA = 0.1
@@ -82,17 +83,10 @@ def hmsdf_label_loss(rendered_hm: torch.Tensor, labels: torch.Tensor, covered: t
     cloth = covered & (labels == CLOTH)
     body = covered & (labels == BODY)
     if band > 0:
-        cloth, body = (cloth & ~_near(labels == BODY, band),
-                       body & ~_near(labels == CLOTH, band))
+        cloth, body = (cloth & ~dilate_masks(labels == BODY, band),
+                       body & ~dilate_masks(labels == CLOTH, band))
     return 0.5 * (_masked_mean((rendered_hm - clamp).abs(), cloth)
                   + _masked_mean((rendered_hm + clamp).abs(), body))
-
-
-def _near(mask: torch.Tensor, radius: int) -> torch.Tensor:
-    """(B, H, W) bool: within `radius` pixels (a square) of a True pixel of `mask`."""
-    grown = torch.nn.functional.max_pool2d(mask[:, None].float(), 2 * radius + 1, stride=1,
-                                           padding=radius)
-    return grown[:, 0] > 0
 
 
 def skin_loss(verts: torch.Tensor, hm: torch.Tensor, closest: torch.Tensor,
