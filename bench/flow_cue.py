@@ -3,14 +3,15 @@
     .venv/bin/python bench/flow_cue.py SEQ RESULT [--every 2]
 
 For frame pairs (t, t + 1), t = 0, every, 2 every, ...: OpenCV's Farneback flow between the
-two input images (stage 2's, `core/recon/shared/flow.py`), read at the garment's vertices
+two input images (the stages', `core/recon/shared/flow.py`), read at the garment's vertices
 that face the camera and project onto clothing pixels of the input mask at t, against the
 image motion of the same vertices (their projection at t + 1 minus at t) in the ground truth
 (how well the flow measures the motion) and in the result (how far the result's motion is
 from what the flow shows). Medians over the vertices, in pixels. No occlusion test beyond
-the mask: an arm in front of the garment counts as garment. Silhouettes, which the reconstruction fits, do not show a skirt that
-lags a turn (it moves along the view ray at its silhouette's edges); its pattern's motion
-inside the silhouette does, and this measures whether that motion is there to use.
+the mask: an arm in front of the garment counts as garment. Silhouettes, which the
+reconstruction fits, do not show a skirt that lags a turn (it moves along the view ray at
+its silhouette's edges); its pattern's motion inside the silhouette does, and this
+measures whether that motion is there to use.
 """
 
 from __future__ import annotations

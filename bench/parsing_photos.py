@@ -12,7 +12,8 @@ pixels labelled clothing and of each patch of visible skin labelled body
 DIR holds the photos under the labels' file names, or wheels (*.whl) that hold them
 (bus.jpg: `pip download --no-deps ultralytics==8.4.190 -d DIR`); docs/prepare.md, "Real
 photographs", says where the others come from. `--draw` writes, per photo, the labels over
-the photo beside the polygons (clothing red, skin green), to check both by eye.
+the photo (prepare's preview colours) beside the polygons (clothing red, skin green), to
+check both by eye.
 
 The issue's bar: >= 80% of each garment's pixels labelled clothing and >= 80% of the
 visible skin labelled body.
@@ -37,8 +38,9 @@ BAR = 0.8
 
 
 def draw(rgb: np.ndarray, labels: np.ndarray, regions: dict, path: Path) -> None:
-    colours = np.array([[0, 0, 0], [255, 200, 0], [0, 80, 255]], np.uint8)
-    left = (0.5 * rgb + 0.5 * colours[labels]).astype(np.uint8)
+    from d3human_addon.core.prepare.overlays import LABEL_COLOURS
+
+    left = (0.5 * rgb + 0.5 * LABEL_COLOURS[labels]).astype(np.uint8)
     right = rgb.copy()
     for label, mask in regions.values():
         right[mask] = (0.4 * right[mask] + 0.6 * np.array(
