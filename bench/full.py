@@ -21,8 +21,10 @@ Tiers (DESIGN.md section 8, docs/synth.md "Benchmark tiers and seeds"):
   vertex inside the body in any frame (exact body SDF).
 - realistic: `--dynamics sim --motion-noise drift --inputs masks`: loose pieces simulated,
   estimator-like drift on every bone, masks from `prepare` on the rendered video, no
-  normals; the exact camera, so CD needs no alignment. Every garment of the generator's
-  registry (core/synth/registry.py). Needs --resolution 128 or more (prepare's labels).
+  normals; the exact camera, so CD needs no alignment. The full result is also scored with
+  the clip's depth aligned (`eval --align depth`: one scale about the camera centre, the
+  one thing one camera cannot see). Every garment of the generator's registry
+  (core/synth/registry.py). Needs --resolution 128 or more (prepare's labels).
 - raw: `--dynamics sim --inputs prepared`: masks, camera and motion all from `prepare`
   on the video, no normals; the result lives in prepare's world and is scored with eval's
   align (one similarity by ICP on the first frame). tshirt-shorts and dress.
@@ -84,13 +86,15 @@ MIN_PREPARE_RESOLUTION = 128  # docs/prepare.md: below it prepare's clothing/bod
 MIN_SIM_SECONDS = 0.7  # docs/synth.md: shorter sequences whip simulated cloth round
 REPORT_SEEDS = "2,3"
 
-# name -> (synth flags, default garments, score with eval's align). Realistic takes every
-# garment the generator has, so a garment added to the registry joins it.
+# name -> (synth flags, default garments, eval's alignment: None in the sequence's own
+# world, where the realistic tier is also scored with the clip's depth aligned). Realistic
+# takes every garment the generator has, so a garment added to the registry joins it.
 TIERS = {
-    "clean": ({}, GARMENTS, False),
+    "clean": ({}, GARMENTS, None),
     "realistic": ({"dynamics": "sim", "motion_noise": "drift", "inputs": "masks"},
-                  tuple(SYNTH_GARMENTS), False),
-    "raw": ({"dynamics": "sim", "inputs": "prepared"}, ("tshirt-shorts", "dress"), True),
+                  tuple(SYNTH_GARMENTS), None),
+    "raw": ({"dynamics": "sim", "inputs": "prepared"}, ("tshirt-shorts", "dress"),
+            "similarity"),
 }
 TIER_LABELS = {
     "clean": "exact masks and normals, iid motion noise, skinned clothing",
@@ -178,6 +182,8 @@ def run_one(args, work: Path, tier: str, garment: str, seed: int) -> dict:
     t_detail = run_detail(seq, template, full, args.profile, args.device, args.detail_steps)
     a = evaluate(template, seq, align=align, baseline=not align)
     b = evaluate(full, seq, align=align, baseline=not align)
+    depth = (evaluate(full, seq, align="depth", baseline=False)
+             if tier == "realistic" else None)
     base = aligned_baseline(seq) if align else {
         "cd_mm": b["baseline_cd_mm"], "per_frame": [f["baseline_cd_mm"] for f in b["per_frame"]]}
     result = json.loads((full / "result.json").read_text())
@@ -197,6 +203,8 @@ def run_one(args, work: Path, tier: str, garment: str, seed: int) -> dict:
     return {"tier": tier, "garment": garment, "seed": seed, "template_s": t_template,
             "detail_s": t_detail, "synth_s": synth_seconds(seq), "template": a["cd_mm"],
             "full": b["cd_mm"], "baseline": base["cd_mm"], "gain": gain,
+            "depth": depth and depth["cd_mm"],
+            "depth_scale": depth and depth["alignment"]["scale"],
             "normal_error": err, "inside": inside, "frames_hit": hit, "min_d_mm": low,
             "cloth_verts_frames": total, "inside_share": inside / max(total, 1),
             "loops": loops, "plot": str(plot),
@@ -240,8 +248,10 @@ def runs_header(args, device_name: str, tier: str) -> None:
           f"profile {args.profile}; no acceptance checks\n")
     print("| garment | seed | synth s | template s | detail s | total min | CD all tmpl / full "
           "| gain | CD cloth tmpl/full | CD body tmpl/full | baseline all / cloth / body | "
-          "normal err deg tmpl/full | inside % (verts, frames) | min d mm | loops |")
-    print("|" + "---|" * 15)
+          "normal err deg tmpl/full | inside % (verts, frames) | min d mm | loops |"
+          + (" full, depth-aligned: all / cloth / body (scale) |" if tier == "realistic"
+             else ""))
+    print("|" + "---|" * (16 if tier == "realistic" else 15))
 
 
 def runs_row(r: dict) -> None:
@@ -252,7 +262,10 @@ def runs_row(r: dict) -> None:
           f"{cb['cloth']:.2f} | {ca['body']:.2f} / {cb['body']:.2f} | {cz['all']:.1f} / "
           f"{cz['cloth']:.1f} / {cz['body']:.1f} | {_deg(err['template'])} / "
           f"{_deg(err['detail'])} | {100 * r['inside_share']:.2f} ({r['inside']}, "
-          f"{r['frames_hit']}) | {r['min_d_mm']:.2f} | {r['loops']} |", flush=True)
+          f"{r['frames_hit']}) | {r['min_d_mm']:.2f} | {r['loops']} |"
+          + ("" if r["depth"] is None else
+             f" {r['depth']['all']:.2f} / {r['depth']['cloth']:.2f} / "
+             f"{r['depth']['body']:.2f} ({r['depth_scale']:.4f}) |"), flush=True)
 
 
 def spread(values: list, fmt: str = "{:.2f}", scale: float = 1.0) -> str:
@@ -264,6 +277,14 @@ def spread(values: list, fmt: str = "{:.2f}", scale: float = 1.0) -> str:
     return mean if len(v) == 1 else f"{mean} ({fmt.format(min(v))}-{fmt.format(max(v))})"
 
 
+def _depth_aligned(rows: list[dict]) -> str:
+    """Mean over the seeds of the depth-aligned CD all / cloth / body; '-' where unscored."""
+    if any(r["depth"] is None for r in rows):
+        return "-"
+    return " / ".join(f"{np.mean([r['depth'][k] for r in rows]):.2f}"
+                      for k in ("all", "cloth", "body"))
+
+
 def summary(rows: list[dict], device_name: str, args) -> None:
     print(f"\n# summary: mean (min-max) over the seeds\n\n{device_name} ({args.device}), "
           f"{args.threads} CPU threads, {args.frames} frames at {args.resolution} px, "
@@ -273,8 +294,8 @@ def summary(rows: list[dict], device_name: str, args) -> None:
           "reconstruction (stage 1 + 2), synth from synth.json\n")
     print("| tier | garment | seeds | CD all | CD cloth | CD body | baseline all | baseline "
           "cloth | baseline body | CD all template | normal err deg | inside % | "
-          "recon min | synth min |")
-    print("|" + "---|" * 14)
+          "recon min | synth min | CD all / cloth / body, depth-aligned |")
+    print("|" + "---|" * 15)
     groups: dict[tuple[str, str], list[dict]] = {}
     for r in rows:
         groups.setdefault((r["tier"], r["garment"]), []).append(r)
@@ -289,7 +310,8 @@ def summary(rows: list[dict], device_name: str, args) -> None:
               f"{spread([r['normal_error']['detail'] for r in rs], '{:.1f}')} | "
               f"{spread([r['inside_share'] for r in rs], '{:.2f}', 100.0)} | "
               f"{spread([(r['template_s'] + r['detail_s']) / 60 for r in rs], '{:.1f}')} | "
-              f"{spread([r['synth_s'] / 60 for r in rs], '{:.1f}')} |", flush=True)
+              f"{spread([r['synth_s'] / 60 for r in rs], '{:.1f}')} | "
+              f"{_depth_aligned(rs)} |", flush=True)
 
 
 def main() -> None:

@@ -14,9 +14,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="folder whose frames/ holds cloth_NNNNNN.ply and body_NNNNNN.ply")
     parser.add_argument("--gt", required=True, metavar="SEQ",
                         help="synthetic sequence folder (with ground_truth/)")
-    parser.add_argument("--align", action="store_true",
-                        help="first fit one similarity transform (ICP with scale, on the first "
-                             "selected frame) and apply it to every frame")
+    parser.add_argument("--align", nargs="?", const="similarity", default=None,
+                        choices=("similarity", "depth"),
+                        help="first align the result: 'similarity' (the default of a bare "
+                             "--align: one ICP similarity on the first selected frame, for a "
+                             "result in a world of its own) or 'depth' (one scale for the "
+                             "clip about the camera centre, which one camera cannot see: for "
+                             "a result in the sequence's world)")
     parser.add_argument("--frames", default=None,
                         help="frame subset: '0,3,5', '2-7' (inclusive) or '0:24:4' (slice)")
     parser.add_argument("--samples", type=int, default=100_000,
@@ -34,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     from ..core.eval.evaluate import evaluate
     from ..core.io.atomic import write_json
 
-    report = evaluate(args.result, args.gt, align=args.align, frames=args.frames,
+    report = evaluate(args.result, args.gt, align=args.align or False, frames=args.frames,
                       samples=args.samples, seed=args.seed, baseline=not args.no_baseline)
     if args.out:
         write_json(args.out, report)

@@ -1,8 +1,13 @@
-"""Similarity alignment (scale, rotation, translation) of a result to the ground truth.
+"""Alignments of a result to the ground truth before it is scored.
 
-`d3human eval --align` estimates one transform per sequence on frame 0 by ICP and applies it
-to every frame, so that a global scale or placement error (a monocular reconstruction cannot
-know its absolute scale) is not counted as shape error.
+- `d3human eval --align` (similarity) estimates one scale, rotation and translation per
+  sequence on frame 0 by ICP and applies it to every frame: for a result in a world of its
+  own (`prepare`'s camera-centred one), whose placement and size are not the truth's.
+- `d3human eval --align depth` estimates one scale for the whole clip about each frame's
+  camera centre. A pinhole camera draws the same image of a scene scaled about its centre,
+  so from one camera a reconstruction's size and its distance are known only together: this
+  is the one degree of freedom the images leave open, and the alignment removes that and
+  nothing else (every frame's motion, pose and shape are scored as they are).
 """
 
 from __future__ import annotations
@@ -100,3 +105,39 @@ def icp_similarity(source_verts: np.ndarray, source_faces: np.ndarray,
                 and np.abs(step.rotation - np.eye(3)).max() < 1e-7:
             break
     return total
+
+
+def camera_ray_scale(sources: list[np.ndarray], targets: list[MeshProximity],
+                     centres: np.ndarray, iterations: int = 100, trim: float = 0.9) -> float:
+    """One scale s for a whole clip, about each frame's camera centre: x -> c_t + s (x - c_t).
+
+    Point-to-surface ICP on s alone, over all frames at once: each iteration matches the
+    scaled points to their closest target points, drops each frame's worst (1 - trim)
+    fraction, and solves the least-squares s in closed form.
+    Args:
+        sources: per frame, (P_t, 3) points sampled on the result (metres, world).
+        targets: per frame, the proximity index of the true surface.
+        centres: (N, 3) camera centres (world) of the N frames.
+    """
+    if not (len(sources) == len(targets) == len(centres)) or not sources:
+        raise ValueError(f"need one camera centre and one target per source frame, got "
+                         f"{len(sources)}, {len(targets)} and {len(centres)}")
+    rays = [np.asarray(x, np.float64) - c for x, c in zip(sources, centres)]
+    scale = 1.0
+    for _ in range(iterations):
+        num = den = 0.0
+        for ray, target, centre in zip(rays, targets, centres):
+            near = target.query(centre + scale * ray)
+            keep = near.distance <= np.quantile(near.distance, trim)
+            num += float(np.sum(ray[keep] * (near.point[keep] - centre)))
+            den += float(np.sum(ray[keep] ** 2))
+        step, scale = num / den - scale, num / den
+        if abs(step) < 1e-8:
+            break
+    return scale
+
+
+def scaled_about(centre: np.ndarray, scale: float) -> Similarity:
+    """x -> centre + scale (x - centre)."""
+    centre = np.asarray(centre, np.float64)
+    return Similarity(float(scale), np.eye(3), (1.0 - scale) * centre)

@@ -23,9 +23,12 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..geometry.proximity import sample_surface
+from ..io import layout as L
+from ..io.cameras import parse_camera_json
 from ..io.ply import read_mesh
 from ..io.result import FRAMES_DIR, available_frames, frame_mesh_path
-from .align import Similarity, icp_similarity
+from .align import Similarity, camera_ray_scale, icp_similarity, scaled_about
 from .chamfer import DEFAULT_SAMPLES, ChamferResult, Surface, chamfer
 
 PARTS = ("cloth", "body", "all")
@@ -33,6 +36,12 @@ GT_FRAMES_DIR = os.path.join("ground_truth", "frames")
 COVER_RADIUS_M = 0.05
 # Far more samples than any score needs (the default is 100k); more only exhausts memory.
 MAX_SAMPLES = 10_000_000
+ALIGNMENTS = ("similarity", "depth")
+# The depth alignment's one scale is fitted on this many frames (evenly spaced) with this
+# many points each: other sampling seeds, or all 24 frames at 20k points, move it by under
+# 2e-4 (0.6 mm at 3 m; a 24-frame clip).
+DEPTH_ALIGN_FRAMES = 12
+DEPTH_ALIGN_SAMPLES = 5000
 
 
 # At most 18 digits: int() refuses very long digit strings, and no sequence is that long.
@@ -99,6 +108,43 @@ def _mean_group(per_frame: list[dict]) -> dict[str, dict[str, float]]:
     return {k: {p: float(np.mean([f[k][p] for f in per_frame])) for p in PARTS} for k in keys}
 
 
+def _camera_centres(seq: Path, frames: list[int]) -> np.ndarray:
+    """(len(frames), 3) world positions of the sequence's camera in those frames."""
+    _, world_to_camera, static = parse_camera_json(
+        L.read_json(seq / L.CAMERA_JSON, "camera file"))
+    if not static and len(world_to_camera) <= max(frames):
+        raise InputError(f"{seq / L.CAMERA_JSON}: {len(world_to_camera)} cameras, but frame "
+                         f"{max(frames)} is scored")
+    chosen = world_to_camera[[0 if static else i for i in frames]]
+    rotation, translation = chosen[:, :3, :3], chosen[:, :3, 3]
+    return -np.einsum("nji,nj->ni", rotation, translation)
+
+
+def _result_meshes(result: Path, index: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """{"cloth", "body"}: (verts, faces) of one result frame."""
+    return {part: read_mesh(frame_mesh_path(result / FRAMES_DIR, part, index))
+            for part in ("cloth", "body")}
+
+
+def _depth_alignment(result: Path, seq: Path, selected: list[int],
+                     seed: int) -> dict[int, Similarity]:
+    """Per scored frame, the scale about its camera centre fitted for the whole clip."""
+    picks = np.unique(np.linspace(0, len(selected) - 1, DEPTH_ALIGN_FRAMES).round()
+                      .astype(int))
+    fitted = [selected[i] for i in picks]
+    rng = np.random.default_rng(seed)
+    sources = []
+    for index in fitted:
+        (cloth_v, cloth_f), (body_v, body_f) = _result_meshes(result, index).values()
+        verts = np.concatenate([cloth_v, body_v])
+        faces = np.concatenate([cloth_f, np.asarray(body_f) + len(cloth_v)])
+        sources.append(sample_surface(verts, faces, DEPTH_ALIGN_SAMPLES, rng)[0])
+    targets = [_load_gt(seq, index)["all"].proximity for index in fitted]
+    scale = camera_ray_scale(sources, targets, _camera_centres(seq, fitted))
+    return {index: scaled_about(centre, scale)
+            for index, centre in zip(selected, _camera_centres(seq, selected))}
+
+
 def _load_gt(seq: Path, index: int) -> dict[str, Surface]:
     folder = seq / GT_FRAMES_DIR
     cloth = Surface.of(*read_mesh(frame_mesh_path(folder, "cloth", index)))
@@ -106,7 +152,7 @@ def _load_gt(seq: Path, index: int) -> dict[str, Surface]:
     return {"cloth": cloth, "body": body, "all": Surface.union(cloth, body)}
 
 
-def evaluate(result: str | os.PathLike, seq: str | os.PathLike, align: bool = False,
+def evaluate(result: str | os.PathLike, seq: str | os.PathLike, align: bool | str = False,
              frames: str | None = None, samples: int = DEFAULT_SAMPLES, seed: int = 0,
              baseline: bool = True) -> dict:
     """Chamfer metrics of a result against a synthetic sequence, per frame and averaged.
@@ -114,16 +160,23 @@ def evaluate(result: str | os.PathLike, seq: str | os.PathLike, align: bool = Fa
     Args:
         result: folder whose `frames/` holds cloth_NNNNNN.ply and body_NNNNNN.ply (world, m).
         seq: a synthetic sequence folder (with ground_truth/).
-        align: estimate one similarity transform by ICP on the first selected frame (result
-            cloth + body onto GT cloth + body) and apply it to every result frame.
+        align: False (none); "similarity" (or True): one similarity transform fitted by ICP
+            on the first selected frame (result cloth + body onto GT cloth + body) and
+            applied to every result frame; "depth": one scale for the whole clip about each
+            frame's camera centre (SEQ/camera.json), fitted by ICP on up to
+            DEPTH_ALIGN_FRAMES frames (align.py): for a result in the sequence's world.
         frames: frame selection text (see parse_frames); default every GT frame.
         samples: surface samples per mesh and direction.  seed: sampling seed.
         baseline: also score the body model posed with SEQ/motion.npz.
     Returns:
         a JSON-ready dict: cd_mm, p90_mm, accuracy_mm, completeness_mm, normal_consistency
         (each {"cloth", "body", "all"}, averaged over frames), the same under "baseline_"
-        prefixes, "per_frame" (list), "frames", "samples", "aligned", "alignment".
+        prefixes, "per_frame" (list), "frames", "samples", "aligned" (the alignment's
+        name, or False), "alignment" (the first frame's transform, with "kind").
     """
+    mode = "similarity" if align is True else align or None
+    if mode is not None and mode not in ALIGNMENTS:
+        raise InputError(f"unknown alignment {align!r}: expected one of {', '.join(ALIGNMENTS)}")
     result, seq = Path(result), Path(seq)
     gt_frames = available_frames(seq / GT_FRAMES_DIR)
     if not gt_frames:
@@ -139,18 +192,19 @@ def evaluate(result: str | os.PathLike, seq: str | os.PathLike, align: bool = Fa
         raise InputError(f"--samples must be between 1 and {MAX_SAMPLES}, got {samples}")
 
     posed_baseline = _baseline_bodies(seq, selected) if baseline else None
-    transform = Similarity.identity()
+    transforms = (_depth_alignment(result, seq, selected, seed) if mode == "depth"
+                  else dict.fromkeys(selected, Similarity.identity()))
     per_frame = []
     for n, index in enumerate(selected):
         gt = _load_gt(seq, index)
-        cloth_v, cloth_f = read_mesh(frame_mesh_path(result / FRAMES_DIR, "cloth", index))
-        body_v, body_f = read_mesh(frame_mesh_path(result / FRAMES_DIR, "body", index))
-        if align and n == 0:
-            both = Surface.union(Surface.of(cloth_v, cloth_f), Surface.of(body_v, body_f))
-            transform = icp_similarity(both.verts, both.faces, gt["all"].proximity, seed=seed)
-        cloth = Surface.of(transform.apply(cloth_v), cloth_f)
-        body = Surface.of(transform.apply(body_v), body_f)
-        mine = {"cloth": cloth, "body": body, "all": Surface.union(cloth, body)}
+        meshes = _result_meshes(result, index)
+        if mode == "similarity" and n == 0:
+            both = Surface.union(*(Surface.of(*mesh) for mesh in meshes.values()))
+            transforms = dict.fromkeys(selected, icp_similarity(
+                both.verts, both.faces, gt["all"].proximity, seed=seed))
+        mine = {part: Surface.of(transforms[index].apply(verts), faces)
+                for part, (verts, faces) in meshes.items()}
+        mine["all"] = Surface.union(mine["cloth"], mine["body"])
         frame_seed = seed + 1000 * index
         entry = {"frame": index}
         entry.update(_group({p: chamfer(mine[p], gt[p], samples, frame_seed) for p in PARTS}))
@@ -166,8 +220,9 @@ def evaluate(result: str | os.PathLike, seq: str | os.PathLike, align: bool = Fa
     if baseline:
         out["baseline_cd_mm"] = summary["baseline_cd_mm"]
     out.update({k: v for k, v in summary.items() if k not in out})
-    out.update({"frames": selected, "samples": samples, "seed": seed, "aligned": align,
-                "alignment": transform.to_json(), "per_frame": per_frame})
+    first = transforms[selected[0]].to_json() | {"kind": mode or "none"}
+    out.update({"frames": selected, "samples": samples, "seed": seed,
+                "aligned": mode or False, "alignment": first, "per_frame": per_frame})
     return out
 
 

@@ -79,6 +79,34 @@ def test_rigid_translation_and_align(gt_seq, tmp_path, capsys):
     assert np.allclose(aligned["alignment"]["translation"], -shift, atol=1e-3)
 
 
+def _camera_centre(seq):
+    camera = json.loads((seq / "camera.json").read_text())
+    world_to_camera = np.asarray(camera["world_to_camera"])
+    return -world_to_camera[:3, :3].T @ world_to_camera[:3, 3]
+
+
+def test_depth_align_removes_a_scale_about_the_camera_and_nothing_else(gt_seq, tmp_path,
+                                                                       capsys):
+    """Scaled by 1.02 about the camera centre (the same images, 2% farther and larger), the
+    result scores centimetres unaligned and nothing with --align depth, which finds 1/1.02.
+    A sideways shift, which the images do see, is left as it is."""
+    centre = _camera_centre(gt_seq)
+    farther = make_result(gt_seq, tmp_path / "far", lambda v, f: centre + 1.02 * (v - centre))
+    plain = run_eval(capsys, farther, "--gt", gt_seq, "--no-baseline")
+    aligned = run_eval(capsys, farther, "--gt", gt_seq, "--no-baseline", "--align", "depth")
+    assert plain["cd_mm"]["all"] > 10.0
+    assert aligned["cd_mm"]["all"] < 0.5
+    assert aligned["aligned"] == "depth" and aligned["alignment"]["kind"] == "depth"
+    assert abs(aligned["alignment"]["scale"] - 1 / 1.02) < 1e-3
+
+    shift = np.array([0.01, 0.0, 0.0])
+    shifted = make_result(gt_seq, tmp_path / "side", lambda v, f: v + shift)
+    plain = run_eval(capsys, shifted, "--gt", gt_seq, "--no-baseline")
+    aligned = run_eval(capsys, shifted, "--gt", gt_seq, "--no-baseline", "--align", "depth")
+    assert plain["cd_mm"]["all"] > 2.0
+    assert abs(aligned["cd_mm"]["all"] - plain["cd_mm"]["all"]) < 0.1 * plain["cd_mm"]["all"]
+
+
 def test_frame_subsets_and_per_frame(gt_seq, tmp_path, capsys):
     result = make_result(gt_seq, tmp_path / "res", lambda v, f: v)
     report = run_eval(capsys, result, "--gt", gt_seq, "--no-baseline", "--frames", "1",
