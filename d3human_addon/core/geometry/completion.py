@@ -7,6 +7,8 @@ and extracted again with `marching_tets`, in process:
 
     f(x) = min(visible(x), hidden(x))
     hidden(x)  = max(body_model_sdf(x), clothed_sdf(x) + clearance)
+                 (with `tight_gap`, blended towards clothed_sdf(x) + clearance where the
+                 garment is that near the body model: the skin under a tight garment)
     visible(x) = clothed_sdf(x) + clearance * ramp(x)   where x is nearer the visible body
                  than the garment and within `visible_depth` of it, +inf elsewhere
 
@@ -113,7 +115,8 @@ def complete_body(grid: TetGrid, verts: torch.Tensor, surface_verts: np.ndarray,
                   surface_faces: np.ndarray, cloth_faces: np.ndarray,
                   body_model_sdf: torch.Tensor, clearance: float = 0.004,
                   visible_depth: float = 0.04, seam_width: float = 0.02,
-                  seen_faces: np.ndarray | None = None) -> CompletedBody:
+                  seen_faces: np.ndarray | None = None,
+                  tight_gap: float = 0.0) -> CompletedBody:
     """Build one watertight, manifold body from the visible body and the body model.
 
     Args:
@@ -128,6 +131,11 @@ def complete_body(grid: TetGrid, verts: torch.Tensor, surface_verts: np.ndarray,
         seam_width: distance over which the visible body is drawn in near the seam, metres.
         seen_faces: (F,) bool, the faces some camera saw; None: all. Body faces no camera
             saw are completed from the body model like the clothing's.
+        tight_gap: where the clothed surface is within half this distance of the body
+            model (a tight garment), the hidden body fills the gap up to `clearance` inside
+            it, so the body under a tight garment has the garment's size rather than the
+            body model's; blended out towards a gap of `tight_gap` (metres; 0: the body
+            model as it is).
     Returns:
         CompletedBody.
     Raises:
@@ -152,6 +160,13 @@ def complete_body(grid: TetGrid, verts: torch.Tensor, surface_verts: np.ndarray,
         d_cloth = _nearest_distance(cloth_points, x)
         d_vis = _nearest_distance(visible_points, x)
         hidden = np.maximum(d_body, s + clearance)
+        if tight_gap > 0:
+            # Between the body model and the clothed surface the gap is about d_body - s.
+            # Where it is under half of tight_gap the skin follows the garment, beyond
+            # tight_gap the body model stays, and the two fields are blended in between
+            # (a switch would leave a step in the body).
+            follow = np.clip(2.0 - 2.0 * (d_body - s) / tight_gap, 0.0, 1.0)
+            hidden = follow * (s + clearance) + (1.0 - follow) * hidden
         ramp = np.clip(1.0 - (d_cloth - d_vis) / max(seam_width, 1e-9), 0.0, 1.0)
         zone = (d_vis < d_cloth) & (d_vis <= visible_depth)
         visible = np.where(zone, s + clearance * ramp, _FAR)

@@ -85,3 +85,19 @@ def test_body_no_camera_saw_is_the_body_model(scene):
     whole = complete_body(grid, grid.verts, v, f, cloth_faces, body)
     r = np.linalg.norm(whole.verts, axis=1)
     assert np.abs(r[whole.verts[:, 2] < -0.25] - 0.3).max() < 0.004
+
+
+def test_tight_gap_fills_the_body_out_to_a_tight_garment_only(scene):
+    """The garment is 3 cm off the body model: with `tight_gap` over twice that the hidden
+    body follows the garment (clearance inside it); below 3 cm it stays the body model."""
+    grid, v, f, cloth_faces, body = scene
+    top = {}
+    for gap in (0.03, 0.07):
+        done = complete_body(grid, grid.verts, v, f, cloth_faces, body, clearance=0.004,
+                             tight_gap=gap)
+        assert is_watertight(done.faces) and is_manifold(done.faces)
+        top[gap] = np.linalg.norm(done.verts[done.verts[:, 2] > 0.12], axis=1)
+        cloth = v[np.unique(f[cloth_faces])]
+        assert MeshSDF(done.verts, done.faces)(cloth).min() > 0
+    assert np.abs(top[0.03] - 0.27).max() < 0.004
+    assert np.abs(top[0.07] - 0.296).max() < 0.004

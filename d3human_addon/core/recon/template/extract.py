@@ -164,7 +164,7 @@ def extract_templates(field: ClothedField, grid: TetGrid, body: FittedBody,
         positions = field.positions()
         done = complete_body(grid, positions, verts, faces, labels == CLOTH,
                              body.sdf(positions.cpu(), band=band), ex.clearance,
-                             ex.visible_depth, ex.seam_width, seen)
+                             ex.visible_depth, ex.seam_width, seen, ex.tight_gap)
         cloth_v, pushed, largest_push = push_outside(cloth_v, done, 0.5 * ex.clearance)
     cloth_w = transfer_skin_weights(cloth_v, cloth_f, body.verts, body.shell_faces,
                                     body.weights).numpy()

@@ -107,6 +107,7 @@ class ExtractSettings:
     clearance: float
     visible_depth: float
     seam_width: float
+    tight_gap: float
     seen_frames: int
     seen_rings: int
     fill_holes: float
@@ -167,6 +168,7 @@ def _validate(s: TemplateSettings) -> None:
         (float(s.weights.hmsdf_band).is_integer(),
          "weights.hmsdf_band must be a whole number of pixels"),
         (s.extract.clearance > 0, "extract.clearance must be positive"),
+        (s.extract.tight_gap >= 0, "extract.tight_gap must be >= 0 metres (0: off)"),
         (s.extract.seen_frames >= 0 and s.extract.seen_rings >= 0,
          "extract.seen_frames and extract.seen_rings must be >= 0"),
         (s.extract.fill_holes >= 0, "extract.fill_holes must be >= 0 metres (0: none)"),
