@@ -132,6 +132,7 @@ def _depth_alignment(result: Path, seq: Path, selected: list[int],
     picks = np.unique(np.linspace(0, len(selected) - 1, DEPTH_ALIGN_FRAMES).round()
                       .astype(int))
     fitted = [selected[i] for i in picks]
+    centres = _camera_centres(seq, selected)
     rng = np.random.default_rng(seed)
     sources = []
     for index in fitted:
@@ -140,9 +141,8 @@ def _depth_alignment(result: Path, seq: Path, selected: list[int],
         faces = np.concatenate([cloth_f, np.asarray(body_f) + len(cloth_v)])
         sources.append(sample_surface(verts, faces, DEPTH_ALIGN_SAMPLES, rng)[0])
     targets = [_load_gt(seq, index)["all"].proximity for index in fitted]
-    scale = camera_ray_scale(sources, targets, _camera_centres(seq, fitted))
-    return {index: scaled_about(centre, scale)
-            for index, centre in zip(selected, _camera_centres(seq, selected))}
+    scale = camera_ray_scale(sources, targets, centres[picks])
+    return {index: scaled_about(centre, scale) for index, centre in zip(selected, centres)}
 
 
 def _load_gt(seq: Path, index: int) -> dict[str, Surface]:
