@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..geometry.mesh import concat_meshes
 from ..geometry.proximity import MeshProximity, sample_surface
 
 DEFAULT_SAMPLES = 100_000
@@ -45,10 +46,7 @@ class Surface:
     @staticmethod
     def union(*surfaces: "Surface") -> "Surface":
         """One surface holding all the triangles of `surfaces` (e.g. cloth + body)."""
-        offsets = np.cumsum([0] + [len(s.verts) for s in surfaces[:-1]])
-        verts = np.concatenate([s.verts for s in surfaces])
-        faces = np.concatenate([s.faces + o for s, o in zip(surfaces, offsets)])
-        return Surface.of(verts, faces)
+        return Surface.of(*concat_meshes([(s.verts, s.faces) for s in surfaces]))
 
 
 @dataclass(frozen=True)

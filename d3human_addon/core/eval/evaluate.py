@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..geometry.mesh import concat_meshes
 from ..geometry.proximity import sample_surface
 from ..io import layout as L
 from ..io.cameras import parse_camera_json
@@ -136,9 +137,7 @@ def _depth_alignment(result: Path, seq: Path, selected: list[int],
     rng = np.random.default_rng(seed)
     sources = []
     for index in fitted:
-        (cloth_v, cloth_f), (body_v, body_f) = _result_meshes(result, index).values()
-        verts = np.concatenate([cloth_v, body_v])
-        faces = np.concatenate([cloth_f, np.asarray(body_f) + len(cloth_v)])
+        verts, faces = concat_meshes(list(_result_meshes(result, index).values()))
         sources.append(sample_surface(verts, faces, DEPTH_ALIGN_SAMPLES, rng)[0])
     targets = [_load_gt(seq, index)["all"].proximity for index in fitted]
     scale = camera_ray_scale(sources, targets, centres[picks])

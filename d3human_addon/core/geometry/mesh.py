@@ -16,6 +16,13 @@ from ..errors import InputError
 from .mesh_graph import unique_edges
 
 
+def concat_meshes(parts: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """One mesh from several (verts, faces) pieces."""
+    offsets = np.cumsum([0] + [len(v) for v, _ in parts[:-1]])
+    return (np.concatenate([v for v, _ in parts]),
+            np.concatenate([f + o for (_, f), o in zip(parts, offsets)]))
+
+
 def faces_to_numpy(faces) -> np.ndarray:
     """(F, 3) int64 numpy copy (or view) of a face array or tensor; InputError if misshapen."""
     if isinstance(faces, torch.Tensor):

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError
+from ..geometry.mesh import concat_meshes
 from ..geometry.normals import vertex_normals
 from ..geometry.proximity import MeshProximity
 from . import meshops
@@ -249,7 +250,7 @@ def build_garment(rig: BodyRig, name: str, seed: int = 0) -> Garment:
     parts = [build_skirt(rig, body, piece.shape, rng, waist)
              if isinstance(piece.shape, SkirtSpec)
              else build_piece(rig, body, piece.shape, layered, rng) for piece in garment.pieces]
-    verts, faces = meshops.concat_meshes(parts)
+    verts, faces = concat_meshes(parts)
     pieces = np.concatenate([np.full(len(v), i, np.int64) for i, (v, _) in enumerate(parts)])
     return Garment(verts, faces, pieces, name)
 

@@ -147,9 +147,3 @@ def boundary_loops(faces: np.ndarray) -> int:
     n, _ = connected_components(graph, directed=False)
     return int(n)
 
-
-def concat_meshes(parts: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
-    """One mesh from several (verts, faces) pieces."""
-    offsets = np.cumsum([0] + [len(v) for v, _ in parts[:-1]])
-    return (np.concatenate([v for v, _ in parts]),
-            np.concatenate([f + o for (_, f), o in zip(parts, offsets)]))

@@ -311,8 +311,8 @@ class TemplateStage(OptimizedStage):
         covered = frags.mask
         visible_faces = frags.rast[..., 3].detach().long().reshape(-1)
         return {"frags": frags, "covered": covered, "silhouette": silhouette(frags),
-                "hm": attr[..., 0],
-                "albedo": attr[..., 1:4], "normals": attr[..., 4:7] if self.use_normals else None,
+                "hm": attr[..., 0], "albedo": attr[..., 1:4],
+                "normals": attr[..., 4:7] if self.use_normals else None,
                 "visible_faces": torch.unique(visible_faces[visible_faces > 0]) - 1}
 
     def _flow_loss(self, surf, posed: torch.Tensor, frags, frames: torch.Tensor) -> torch.Tensor:
